@@ -1,0 +1,68 @@
+"""Reference policies, registered as plugins: the scripted expert and uniform random actions.
+
+They train for zero steps: their whole budget is played on evaluation seeds, so their success rate
+is the yardstick the learners are read against.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from harness.envs import fetch
+from harness.plugin import Algorithm, RunContext, eval_seed
+
+FETCH = {fetch.FAMILY: ("sparse", "dense")}
+
+
+@dataclass(frozen=True)
+class NoConfig:
+    """Reference policies have no knobs."""
+
+
+def play(ctx: RunContext, controller: fetch.Controller) -> dict:
+    """Play the budget (episodes, or whole episodes until the steps are spent) on evaluation seeds.
+
+    Each metrics row holds the running success rate and mean return over the episodes so far.
+    """
+    env = fetch.make_env(ctx.spec.reward)
+    unit, budget = ctx.spec.budget
+    every = ctx.spec.eval_every or budget
+    episodes = steps = successes = 0
+    total_return = 0.0
+    used = 0  # budget used so far, in the budget's unit
+    next_log = every
+    while used < budget:
+        ep = fetch.rollout(env, controller, eval_seed(ctx.spec.seed, episodes))
+        episodes, steps = episodes + 1, steps + ep.steps
+        successes += ep.success
+        total_return += ep.ret
+        used = episodes if unit == "episodes" else steps
+        if used >= min(next_log, budget):
+            ctx.log(episode=episodes, env_step=steps, success_rate=successes / episodes, return_mean=total_return / episodes)
+            next_log = (used // every + 1) * every
+    env.close()
+    return {"episodes": episodes, "env_steps": steps, "success_rate": successes / episodes, "return_mean": total_return / episodes}
+
+
+def _reference(name: str, make: Callable[[RunContext], fetch.Controller], description: str) -> Algorithm:
+    return Algorithm(
+        name=name,
+        envs=FETCH,
+        config=NoConfig,
+        train=lambda ctx: play(ctx, make(ctx)),
+        budget_units=("episodes", "steps"),
+        default_budget=100,
+        default_eval_every=10,
+        description=description,
+    )
+
+
+EXPERT = _reference("expert", lambda ctx: fetch.expert(), "the thesis author's scripted pick-and-place controller")
+RANDOM = _reference(
+    "random",
+    lambda ctx: fetch.RandomController(np.random.default_rng(ctx.spec.seed)),
+    "uniform random actions in [-1, 1]",
+)

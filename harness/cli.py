@@ -1,0 +1,210 @@
+"""`rrlbench`: argument parsing and one-line errors; the work is done by the layers below.
+
+Exit codes: 0 success, 1 a run failed, 2 bad input (one sentence on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import os
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from harness import registry, runner
+from harness.envs import FAMILIES
+from harness.errors import InputError
+from harness.spec import RunSpec, builtin_experiments, load_experiment, parse_sets, resolve
+from harness.store import Store, atomic_write_text
+
+SUMMARY_FIELDS = ("episodes", "env_steps", "success_rate", "progress_mean", "progress_max", "flag_rate", "wall_s")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as an InputError (one sentence, exit 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise InputError(f"{message} (see '{self.prog} --help')")
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def seed_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="rrlbench", description="Reproducibility benchmark harness for Reactive RL for Robotic Manipulation.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+    p = sub.add_parser("list", help="algorithms, env families and experiments")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = sub.add_parser("run", help="run one spec")
+    p.add_argument("algorithm")
+    p.add_argument("--env", required=True)
+    p.add_argument("--reward", help="reward setting (default: the env's first)")
+    p.add_argument("--seed", type=seed_int, default=0)
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--episodes", type=positive_int)
+    budget.add_argument("--steps", type=positive_int)
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    p.add_argument("--results", default="results")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+
+    p = sub.add_parser("reproduce", help="run an experiment's grid under a profile")
+    p.add_argument("experiment", help="a built-in experiment name or a path to an experiment .toml")
+    p.add_argument("--profile")
+    p.add_argument("--seeds", type=positive_int)
+    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
+    p.add_argument("--executor", choices=("local",), default="local")
+    p.add_argument("--results", default="results")
+    return parser
+
+
+# ---------------------------------------------------------------- commands
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    reg = registry.load()
+    data = {
+        "algorithms": {
+            a.name: {"envs": {e: list(r) for e, r in a.envs.items()}, "budget_units": list(a.budget_units), "description": a.description}
+            for a in sorted(reg.algorithms.values(), key=lambda a: a.name)
+        },
+        "broken_plugins": reg.broken,
+        "envs": {f.name: {"rewards": list(f.rewards), "description": f.description} for f in FAMILIES.values()},
+        "experiments": {name: sorted(load_experiment(name).profiles) for name in builtin_experiments()},
+    }
+    if args.json:
+        print(json.dumps(data, indent=2))
+        return 0
+    print("algorithms:")
+    for name, a in data["algorithms"].items():
+        envs = "; ".join(f"{e} ({', '.join(r)})" for e, r in a["envs"].items())
+        print(f"  {name:<22} {envs:<40} {a['description']}")
+    for name, why in reg.broken.items():
+        print(f"  {name:<22} BROKEN: {why}")
+    print("envs:")
+    for name, f in data["envs"].items():
+        print(f"  {name:<22} rewards: {', '.join(f['rewards'])}")
+    print("experiments:")
+    for name, profiles in data["experiments"].items():
+        print(f"  {name:<22} profiles: {', '.join(profiles)}")
+    return 0
+
+
+def describe(outcome: runner.Outcome, store: Store) -> str:
+    where = store.run_dir(outcome.run_id)
+    if outcome.status == "failed":
+        return f"FAILED {outcome.run_id}: {outcome.error} (see {where / 'failed.json'})"
+    figures = " ".join(
+        f"{k}={outcome.summary[k]:.3f}" if isinstance(outcome.summary[k], float) else f"{k}={outcome.summary[k]}"
+        for k in SUMMARY_FIELDS
+        if k in outcome.summary
+    )
+    verb = "already complete, nothing to do:" if outcome.status == "skipped" else "done"
+    return f"{verb} {outcome.run_id}: {figures} -> {where}"
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    reg = registry.load()
+    env = reg.env(args.env)
+    spec = RunSpec(
+        algorithm=args.algorithm,
+        env=args.env,
+        reward=args.reward or env.rewards[0],
+        seed=args.seed,
+        episodes=args.episodes,
+        steps=args.steps,
+        config=parse_sets(args.sets),
+    )
+    resolved, _ = resolve(spec, reg)
+    store = Store(args.results)
+    store.check_writable()
+    outcome = runner.execute(resolved, str(store.root), args.device)
+    print(describe(outcome, store))
+    return 1 if outcome.status == "failed" else 0
+
+
+def runs_table(outcomes: list[runner.Outcome], profile: str) -> str:
+    """One row per run of the sweep: its spec, status and summary figures (or error)."""
+    rows: list[dict[str, Any]] = []
+    for o in outcomes:
+        row = {
+            "run_id": o.run_id,
+            "algorithm": o.spec.algorithm,
+            "env": o.spec.env,
+            "reward": o.spec.reward,
+            "seed": o.spec.seed,
+            "profile": profile,
+        }
+        row["status"] = "failed" if o.status == "failed" else "complete"
+        row.update({k: v for k, v in (o.summary or {}).items() if k not in row and not isinstance(v, (dict, list))})
+        row["error"] = o.error or ""
+        rows.append(row)
+    columns: list[str] = []
+    for row in rows:
+        columns += [k for k in row if k not in columns]
+    columns.remove("error")
+    columns.append("error")
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    reg = registry.load()
+    exp = load_experiment(args.experiment)
+    profile = args.profile or exp.default_profile
+    specs = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # validate all before any runs
+    store = Store(args.results)
+    tables = store.table_dir(exp.name)
+    store.check_writable()
+    print(f"{exp.name} ({profile}): {len(specs)} runs, {args.workers} workers, results in {store.root}", file=sys.stderr)
+    outcomes = runner.sweep(specs, str(store.root), workers=args.workers)
+    for o in outcomes:
+        print(describe(o, store))
+    atomic_write_text(tables / "runs.csv", runs_table(outcomes, profile))
+    failed = sum(o.status == "failed" for o in outcomes)
+    skipped = sum(o.status == "skipped" for o in outcomes)
+    print(f"{len(outcomes) - failed - skipped} ran, {skipped} already complete, {failed} failed; table: {tables / 'runs.csv'}")
+    return 1 if failed else 0
+
+
+COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except InputError as exc:
+        print(f"rrlbench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rrlbench: interrupted; finished runs are kept, unfinished ones rerun next time", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,309 @@
+"""Run and experiment specs: dataclasses, TOML loading, validation and stable run ids.
+
+Everything is validated here, before anything runs, so bad input never reaches a plugin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from harness.errors import InputError
+from harness.plugin import Algorithm
+from harness.registry import Registry
+
+EXPERIMENTS = resources.files("harness") / "experiments"
+PROFILES = ("smoke", "quick", "thesis")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run. Unset fields (None, missing config keys) take the algorithm's defaults on resolve."""
+
+    algorithm: str
+    env: str
+    reward: str
+    seed: int = 0
+    episodes: int | None = None
+    steps: int | None = None
+    eval_every: int | None = None
+    eval_episodes: int | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def budget(self) -> tuple[str, int]:
+        return ("episodes", self.episodes) if self.episodes is not None else ("steps", self.steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# ---------------------------------------------------------------- values
+
+
+def _positive(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InputError(f"{name} must be a whole number, got {value!r}")
+    if value <= 0:
+        raise InputError(f"{name} must be positive, got {value}")
+    return value
+
+
+def coerce(key: str, kind: Any, value: Any, owner: str) -> Any:
+    """A config value of the declared type; strings (from `--set`) are parsed."""
+    wrong = InputError(f"config key {key!r} of {owner} expects {getattr(kind, '__name__', kind)}, got {value!r}")
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise wrong
+    if kind is int:
+        if isinstance(value, str):
+            try:
+                return int(value)
+            except ValueError:
+                raise wrong from None
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise wrong
+    if kind is float:
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                raise wrong from None
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise wrong
+    if kind is str:
+        if isinstance(value, str):
+            return value
+        raise wrong
+    raise InputError(f"config key {key!r} of {owner} has a type the harness cannot set ({kind})")
+
+
+def resolve_config(algo: Algorithm, overrides: dict[str, Any]) -> Any:
+    """The algorithm's config dataclass with `overrides` applied and type-checked."""
+    hints = typing.get_type_hints(algo.config)
+    names = [f.name for f in dataclasses.fields(algo.config)]
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        known = f"known keys: {', '.join(names)}" if names else "it takes no config keys"
+        raise InputError(f"unknown config key {unknown[0]!r} for {algo.name}; {known}")
+    typed = {k: coerce(k, hints[k], v, algo.name) for k, v in overrides.items()}
+    return algo.config(**typed)
+
+
+# ---------------------------------------------------------------- run specs
+
+
+def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
+    """Validate `spec` and fill in every default; returns the resolved spec and its config object."""
+    algo = registry.algorithm(spec.algorithm)
+    family = registry.env(spec.env)
+    if spec.env not in algo.envs:
+        raise InputError(f"{algo.name} does not run on {spec.env}; it runs on: {', '.join(algo.envs)}")
+    if spec.reward not in family.rewards:
+        raise InputError(f"unknown reward {spec.reward!r} for {spec.env}; known rewards: {', '.join(family.rewards)}")
+    if spec.reward not in algo.envs[spec.env]:
+        supported = ", ".join(algo.envs[spec.env])
+        raise InputError(f"{algo.name} does not support reward {spec.reward!r} on {spec.env}; it supports: {supported}")
+    if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
+        raise InputError(f"seed must be a whole number >= 0, got {spec.seed!r}")
+    if spec.episodes is not None and spec.steps is not None:
+        raise InputError("give a budget in episodes or in steps, not both")
+    unit, budget = spec.budget
+    if budget is None:
+        unit, budget = algo.budget_units[0], algo.default_budget
+    budget = _positive(unit, budget)
+    if unit not in algo.budget_units:
+        raise InputError(f"{algo.name} takes its budget in {' or '.join(algo.budget_units)}, not {unit}")
+    eval_every = spec.eval_every if spec.eval_every is not None else algo.default_eval_every
+    if eval_every is not None:
+        _positive("eval_every", eval_every)
+    eval_episodes = spec.eval_episodes
+    if eval_episodes is not None and algo.default_eval_episodes is None:
+        raise InputError(f"{algo.name} does not take eval_episodes")
+    eval_episodes = _positive("eval_episodes", eval_episodes) if eval_episodes is not None else algo.default_eval_episodes
+    config = resolve_config(algo, dict(spec.config))
+    resolved = RunSpec(
+        algorithm=spec.algorithm,
+        env=spec.env,
+        reward=spec.reward,
+        seed=spec.seed,
+        episodes=budget if unit == "episodes" else None,
+        steps=budget if unit == "steps" else None,
+        eval_every=eval_every,
+        eval_episodes=eval_episodes,
+        config=dataclasses.asdict(config),
+    )
+    return resolved, config
+
+
+def run_id(resolved: RunSpec) -> str:
+    """Stable id of a resolved spec: readable prefix, then a hash of every field."""
+    canonical = json.dumps(resolved.to_dict(), sort_keys=True, separators=(",", ":"))
+    digest = hashlib.sha256(canonical.encode()).hexdigest()[:12]
+    return f"{resolved.algorithm}_{resolved.env}_{resolved.reward}_s{resolved.seed}_{digest}"
+
+
+def parse_sets(pairs: list[str]) -> dict[str, str]:
+    """`--set KEY=VALUE` pairs as a dict of strings (typed later against the config)."""
+    out: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set expects KEY=VALUE, got {pair!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+# ---------------------------------------------------------------- experiments
+
+_RUN_KEYS = {"episodes", "steps", "eval_every", "eval_episodes", "config"}
+
+
+@dataclass(frozen=True)
+class Grid:
+    algorithms: tuple[str, ...]
+    env: str
+    rewards: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Budget and evaluation settings for every run, with optional per-algorithm overrides."""
+
+    description: str
+    settings: dict[str, Any]
+    algorithms: dict[str, dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    description: str
+    grids: tuple[Grid, ...]
+    seeds: int
+    default_profile: str
+    profiles: dict[str, Profile]
+    source: str
+
+    def runs(self, profile: str | None = None, seeds: int | None = None) -> list[RunSpec]:
+        """The grid expanded for a profile: algorithms x rewards x seeds, in file order."""
+        name = profile or self.default_profile
+        if name not in self.profiles:
+            raise InputError(f"experiment {self.name} has no profile {name!r}; profiles: {', '.join(self.profiles)}")
+        n_seeds = _positive("--seeds", seeds) if seeds is not None else self.seeds
+        prof = self.profiles[name]
+        specs = []
+        for grid in self.grids:
+            for algorithm in grid.algorithms:
+                settings = _merge(prof.settings, prof.algorithms.get(algorithm, {}))
+                config = settings.pop("config")
+                for reward in grid.rewards:
+                    for seed in range(n_seeds):
+                        specs.append(RunSpec(algorithm, grid.env, reward, seed, config=config, **settings))
+        return specs
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Profile settings with an algorithm's overrides; a budget in one unit replaces the other."""
+    merged = {**base, **over}
+    for unit, other in (("episodes", "steps"), ("steps", "episodes")):
+        if unit in over:
+            merged.pop(other, None)
+    merged["config"] = {**base.get("config", {}), **over.get("config", {})}
+    return merged
+
+
+def _table(data: Any, where: str) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise InputError(f"{where} must be a table")
+    return data
+
+
+def _strings(data: Any, where: str) -> tuple[str, ...]:
+    if not isinstance(data, list) or not data or not all(isinstance(x, str) for x in data):
+        raise InputError(f"{where} must be a non-empty list of names")
+    return tuple(data)
+
+
+def _run_settings(data: Any, where: str) -> dict[str, Any]:
+    data = _table(data, where)
+    unknown = sorted(set(data) - _RUN_KEYS)
+    if unknown:
+        raise InputError(f"unknown key {unknown[0]!r} in {where}; allowed: {', '.join(sorted(_RUN_KEYS))}")
+    if "config" in data:
+        _table(data["config"], f"{where}.config")
+    return data
+
+
+def parse_experiment(text: str, source: str) -> Experiment:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"experiment file {source} is not valid TOML ({exc})") from None
+    where = f"experiment file {source}"
+    allowed = {"name", "description", "grid", "seeds", "default_profile", "profiles"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise InputError(f"unknown key {unknown[0]!r} in {where}; allowed: {', '.join(sorted(allowed))}")
+    for key in ("name", "grid", "profiles"):
+        if key not in data:
+            raise InputError(f"{where} has no {key!r}")
+    grids_raw = data["grid"] if isinstance(data["grid"], list) else [data["grid"]]
+    grids = []
+    for i, g in enumerate(grids_raw):
+        g = _table(g, f"grid {i + 1} of {where}")
+        extra = sorted(set(g) - {"algorithms", "env", "rewards"})
+        if extra or "env" not in g or not isinstance(g["env"], str):
+            raise InputError(f"grid {i + 1} of {where} needs exactly 'algorithms', 'env' and 'rewards'")
+        grids.append(
+            Grid(_strings(g.get("algorithms"), f"grid {i + 1} algorithms"), g["env"], _strings(g.get("rewards"), f"grid {i + 1} rewards"))
+        )
+    profiles = {}
+    for pname, p in _table(data["profiles"], f"profiles of {where}").items():
+        p = dict(_table(p, f"profile {pname} of {where}"))
+        description = p.pop("description", "")
+        per_algo = {
+            a: _run_settings(s, f"profile {pname}.algorithms.{a}")
+            for a, s in _table(p.pop("algorithms", {}), f"profile {pname}.algorithms").items()
+        }
+        profiles[pname] = Profile(str(description), _run_settings(p, f"profile {pname} of {where}"), per_algo)
+    if not profiles:
+        raise InputError(f"{where} defines no profiles")
+    default = data.get("default_profile", "quick" if "quick" in profiles else next(iter(profiles)))
+    if default not in profiles:
+        raise InputError(f"default_profile {default!r} of {where} is not one of its profiles")
+    seeds = _positive(f"seeds in {where}", data.get("seeds", 1))
+    return Experiment(str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source)
+
+
+def load_experiment(name_or_path: str) -> Experiment:
+    """A built-in experiment by name (harness/experiments/NAME.toml) or an experiment file by path."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise InputError(f"experiment file {name_or_path} does not exist")
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(f"experiment file {name_or_path} cannot be read ({exc})") from None
+        return parse_experiment(text, str(path))
+    builtin = EXPERIMENTS / f"{name_or_path}.toml"
+    if not builtin.is_file():
+        raise InputError(f"unknown experiment {name_or_path!r}; known experiments: {', '.join(builtin_experiments())}")
+    return parse_experiment(builtin.read_text(), name_or_path)
+
+
+def builtin_experiments() -> list[str]:
+    return sorted(p.name[: -len(".toml")] for p in EXPERIMENTS.iterdir() if p.name.endswith(".toml"))

@@ -1,0 +1,64 @@
+"""Sessions for CI and users: tests, lint, smoke, bench, reproduce-<experiment>.
+
+Every session installs from constraints.txt, the exact versions tested (torch 2.13.0 CPU build).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import nox
+
+nox.options.sessions = ["tests", "lint", "smoke"]
+nox.options.reuse_venv = "yes"
+PYTHON = "3.11"
+EXPERIMENTS = ("references",)
+
+
+def install(session: nox.Session) -> None:
+    session.install("-c", "constraints.txt", "-e", ".[dev]")
+
+
+@nox.session(python=PYTHON)
+def tests(session: nox.Session) -> None:
+    """The whole default test suite (benchmarks excluded: `bench` runs them)."""
+    install(session)
+    session.run("pytest", *session.posargs)
+
+
+@nox.session(python=PYTHON)
+def lint(session: nox.Session) -> None:
+    session.install("-c", "constraints.txt", "ruff")
+    session.run("ruff", "check", ".")
+    session.run("ruff", "format", "--check", ".")
+
+
+@nox.session(python=PYTHON)
+def smoke(session: nox.Session) -> None:
+    """Every experiment's smoke profile into a throwaway store: the CLI end to end, in minutes."""
+    install(session)
+    with tempfile.TemporaryDirectory(prefix="rrlbench-smoke-") as tmp:
+        for _pass in ("runs", "skips every finished run"):
+            for experiment in EXPERIMENTS:
+                session.run("rrlbench", "reproduce", experiment, "--profile", "smoke", "--results", tmp)
+
+
+@nox.session(python=PYTHON)
+def bench(session: nox.Session) -> None:
+    """Speed as ratios to the raw simulator, measured in the same run (pytest-benchmark JSON in .bench/)."""
+    install(session)
+    os.makedirs(".bench", exist_ok=True)
+    session.run(
+        "pytest", "-m", "bench", "tests/bench", "--benchmark-enable", "--benchmark-json", ".bench/benchmarks.json",
+        env={"RRLBENCH_RATIOS_JSON": ".bench/ratios.json"},
+    )  # fmt: skip
+
+
+for _experiment in EXPERIMENTS:
+
+    @nox.session(name=f"reproduce-{_experiment}", python=PYTHON)
+    def reproduce(session: nox.Session, experiment: str = _experiment) -> None:
+        """Run an experiment into ./results (profile and workers may follow `--`)."""
+        install(session)
+        session.run("rrlbench", "reproduce", experiment, *session.posargs)

@@ -1,0 +1,53 @@
+"""Test-only plugins, declared through a dist-info entry point as a third-party package would.
+
+`counter` needs no simulator (fast tests of the machinery); `flaky` plays the real expert but
+raises for seed 1, to show a sweep continues past a failed run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from baselines.policies import play
+from harness.envs import fetch
+from harness.plugin import Algorithm, RunContext
+
+
+@dataclass(frozen=True)
+class CounterConfig:
+    lr: float = 0.1
+    layers: int = 2
+    freeze: bool = False
+    tag: str = "x"
+
+
+def count(ctx: RunContext) -> dict:
+    rng = np.random.default_rng(ctx.spec.seed)
+    episodes = ctx.spec.episodes or 1
+    every = ctx.spec.eval_every or episodes
+    value = 0.0
+    for ep in range(1, episodes + 1):
+        value += ctx.config.lr * rng.random()
+        if ep % every == 0 or ep == episodes:
+            ctx.log(episode=ep, env_step=ep * 50, success_rate=min(value, 1.0))
+    return {"episodes": episodes, "env_steps": episodes * 50, "success_rate": min(value, 1.0)}
+
+
+def flaky(ctx: RunContext) -> dict:
+    if ctx.spec.seed == 1:
+        raise RuntimeError("seed 1 always fails")
+    return play(ctx, fetch.expert())
+
+
+COUNTER = Algorithm(
+    name="counter",
+    envs={"fetch-pick-place": ("sparse",)},
+    config=CounterConfig,
+    train=count,
+    default_budget=10,
+    default_eval_episodes=5,
+    description="test-only: no simulator",
+)
+FLAKY = Algorithm(name="flaky", envs={"fetch-pick-place": ("sparse", "dense")}, config=CounterConfig, train=flaky, default_budget=3)

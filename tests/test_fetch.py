@@ -1,0 +1,79 @@
+"""The fetch-pick-place family on the real Gymnasium-Robotics env."""
+
+import numpy as np
+import pytest
+
+from harness.envs import fetch
+from harness.plugin import eval_seed, train_seed
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = fetch.make_env("sparse")
+    yield e
+    e.close()
+
+
+def test_policy_input_is_observation_then_goal(env):
+    obs, _ = env.reset(seed=0)
+    x = fetch.policy_input(obs)
+    assert x.shape == (fetch.OBS_DIM,) and x.dtype == np.float32
+    np.testing.assert_allclose(x[-3:], obs["desired_goal"], rtol=1e-6)
+
+
+def test_expert_succeeds_on_real_episodes_and_walks_the_phases(env):
+    for i in range(10):
+        obs, _ = env.reset(seed=eval_seed(0, i))
+        controller = fetch.expert()
+        controller.reset(obs)
+        phases, info, done = [], {}, False
+        while not done:
+            action = controller.act(obs)
+            phases.append(controller.tracker.phase)
+            assert np.all(np.abs(action) <= 1.0)
+            obs, _, term, trunc, info = env.step(action)
+            done = term or trunc
+        assert info["is_success"] == 1.0
+        assert phases == sorted(phases)  # monotone
+        assert phases[0] == fetch.Phase.APPROACH and phases[-1] == fetch.Phase.HOLD
+        assert {fetch.Phase.MANIPULATE, fetch.Phase.RETRACT} <= set(phases)
+
+
+def test_random_rarely_succeeds(env):
+    rng = np.random.default_rng(0)
+    wins = sum(fetch.rollout(env, fetch.RandomController(rng), eval_seed(0, i)).success for i in range(20))
+    assert wins <= 3
+
+
+def test_phase_exit_conditions():
+    obs = {"observation": np.zeros(25), "desired_goal": np.zeros(3)}
+    obs["observation"][6:9] = [0.0, 0.0, -0.03]  # gripper exactly 3 cm above the block
+    assert fetch.phase_done(fetch.Phase.APPROACH, obs)
+    assert not fetch.phase_done(fetch.Phase.MANIPULATE, obs)
+    obs["observation"][6:9] = [0.001, 0.0, 0.0]
+    assert fetch.phase_done(fetch.Phase.MANIPULATE, obs)
+    tracker = fetch.PhaseTracker()
+    obs["observation"][3:6] = [1.0, 1.0, 1.0]  # block far from the goal
+    assert tracker.update(obs) == fetch.Phase.APPROACH  # gripper is at the block, not above it
+    obs["observation"][6:9] = [0.0, 0.0, -0.03]
+    assert tracker.update(obs) == fetch.Phase.MANIPULATE
+    obs["observation"][6:9] = [0.001, 0.0, 0.0]
+    obs["desired_goal"][:] = [1.0, 1.0, 1.005]  # block already at the goal
+    assert tracker.update(obs) == fetch.Phase.HOLD  # manipulate and retract end on one step
+    obs["observation"][6:9] = [0.5, 0.5, 0.5]
+    assert tracker.update(obs) == fetch.Phase.HOLD  # never goes back
+    assert not fetch.phase_done(fetch.Phase.HOLD, obs)
+
+
+def test_expert_label_is_clipped_gain_times_error():
+    obs = {"observation": np.zeros(25), "desired_goal": np.array([1.0, 0.0, 0.0])}
+    obs["observation"][6:9] = [0.1, -0.01, 0.0]
+    np.testing.assert_allclose(fetch.expert_label(fetch.Phase.APPROACH, obs), [0.6, -0.06, 0.18], rtol=1e-6)
+    np.testing.assert_allclose(fetch.expert_label(fetch.Phase.RETRACT, obs), [1.0, 0.0, 0.0])
+
+
+def test_train_and_eval_seeds_are_disjoint():
+    train = {train_seed(s, i) for s in range(3) for i in range(1000)}
+    evals = {eval_seed(s, i) for s in range(3) for i in range(1000)}
+    assert not train & evals
+    assert len(train) == len(evals) == 3000

@@ -1,0 +1,146 @@
+import pytest
+
+from harness import registry
+from harness.errors import InputError
+from harness.spec import RunSpec, load_experiment, parse_experiment, parse_sets, resolve, run_id
+
+
+@pytest.fixture
+def reg(test_plugins):
+    return registry.load()
+
+
+def test_resolve_fills_every_default(reg):
+    spec, config = resolve(RunSpec("counter", "fetch-pick-place", "sparse"), reg)
+    assert spec.episodes == 10 and spec.steps is None
+    assert spec.eval_episodes == 5
+    assert spec.config == {"lr": 0.1, "layers": 2, "freeze": False, "tag": "x"}
+    assert config.lr == 0.1
+
+
+def test_config_strings_are_typed(reg):
+    spec, config = resolve(RunSpec("counter", "fetch-pick-place", "sparse", config={"lr": "0.5", "layers": "3", "freeze": "true"}), reg)
+    assert (config.lr, config.layers, config.freeze) == (0.5, 3, True)
+
+
+def test_run_id_is_stable_and_depends_on_every_field(reg):
+    base, _ = resolve(RunSpec("counter", "fetch-pick-place", "sparse"), reg)
+    explicit, _ = resolve(RunSpec("counter", "fetch-pick-place", "sparse", episodes=10, config={"lr": "0.1"}), reg)
+    assert run_id(base) == run_id(explicit)  # defaults spelled out: same resolved spec, same id
+    others = [
+        RunSpec("counter", "fetch-pick-place", "sparse", seed=1),
+        RunSpec("counter", "fetch-pick-place", "sparse", episodes=11),
+        RunSpec("counter", "fetch-pick-place", "sparse", eval_every=2),
+        RunSpec("counter", "fetch-pick-place", "sparse", eval_episodes=6),
+        RunSpec("counter", "fetch-pick-place", "sparse", config={"tag": "y"}),
+    ]
+    ids = {run_id(resolve(s, reg)[0]) for s in others}
+    assert len(ids) == len(others) and run_id(base) not in ids
+
+
+def test_run_id_value_is_pinned():
+    # A literal, so that a change to the hashing scheme (which would orphan stored runs) is seen.
+    spec = RunSpec("expert", "fetch-pick-place", "sparse", 0, episodes=100, eval_every=10, config={})
+    assert run_id(spec) == "expert_fetch-pick-place_sparse_s0_423b6fe30ec2"
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        (RunSpec("nope", "fetch-pick-place", "sparse"), "unknown algorithm 'nope'"),
+        (RunSpec("counter", "moon", "sparse"), "unknown env 'moon'"),
+        (RunSpec("counter", "fetch-pick-place", "soggy"), "unknown reward 'soggy'"),
+        (RunSpec("counter", "fetch-pick-place", "dense"), "counter does not support reward 'dense'"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", episodes=0), "episodes must be positive"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", episodes=-3), "episodes must be positive"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", episodes=5, steps=5), "not both"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", steps=5), "takes its budget in episodes"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", seed=-1), "seed must be"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", eval_every=0), "eval_every must be positive"),
+        (RunSpec("expert", "fetch-pick-place", "sparse", eval_episodes=5), "expert does not take eval_episodes"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", config={"lrr": "1"}), "unknown config key 'lrr' for counter; known keys: lr"),
+        (RunSpec("expert", "fetch-pick-place", "sparse", config={"lr": "1"}), "it takes no config keys"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", config={"lr": "fast"}), "'lr' of counter expects float"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", config={"layers": "2.5"}), "'layers' of counter expects int"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", config={"freeze": "maybe"}), "'freeze' of counter expects bool"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", config={"layers": True}), "'layers' of counter expects int"),
+        (RunSpec("counter", "fetch-pick-place", "sparse", config={"tag": 3}), "'tag' of counter expects str"),
+    ],
+)
+def test_bad_specs_are_refused_with_one_sentence(reg, spec, message):
+    with pytest.raises(InputError, match=message) as err:
+        resolve(spec, reg)
+    assert "\n" not in str(err.value)
+
+
+def test_parse_sets():
+    assert parse_sets(["a=1", "b = x=y"]) == {"a": "1", "b": "x=y"}
+    with pytest.raises(InputError, match="KEY=VALUE"):
+        parse_sets(["novalue"])
+
+
+GOOD = """
+name = "t"
+seeds = 2
+[[grid]]
+algorithms = ["counter"]
+env = "fetch-pick-place"
+rewards = ["sparse"]
+[[grid]]
+algorithms = ["flaky"]
+env = "fetch-pick-place"
+rewards = ["sparse", "dense"]
+[profiles.quick]
+episodes = 4
+config = {lr = 0.2}
+[profiles.quick.algorithms.flaky]
+episodes = 2
+config = {tag = "f"}
+"""
+
+
+def test_experiment_grid_expands_with_profile_overrides(reg):
+    exp = parse_experiment(GOOD, "t.toml")
+    runs = exp.runs()
+    assert [(r.algorithm, r.reward, r.seed) for r in runs] == [
+        ("counter", "sparse", 0), ("counter", "sparse", 1),
+        ("flaky", "sparse", 0), ("flaky", "sparse", 1), ("flaky", "dense", 0), ("flaky", "dense", 1),
+    ]  # fmt: skip
+    assert runs[0].episodes == 4 and runs[0].config == {"lr": 0.2}
+    assert runs[2].episodes == 2 and runs[2].config == {"lr": 0.2, "tag": "f"}
+    assert len(exp.runs(seeds=3)) == 9
+    for r in runs:
+        resolve(r, reg)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("name = ", "not valid TOML"),
+        ('name = "t"\n[profiles.quick]\nepisodes = 1', "has no 'grid'"),
+        (GOOD.replace("seeds = 2", 'seeds = 2\ncolour = "red"'), "unknown key 'colour'"),
+        (GOOD.replace("episodes = 4", "episods = 4"), "unknown key 'episods'"),
+        (GOOD.replace('env = "fetch-pick-place"', 'environment = "x"', 1), "needs exactly"),
+        (GOOD.replace('algorithms = ["counter"]', "algorithms = []"), "non-empty list"),
+        (GOOD.replace("seeds = 2", "seeds = 0"), "must be positive"),
+    ],
+)
+def test_malformed_experiments_are_refused(text, message):
+    with pytest.raises(InputError, match=message):
+        parse_experiment(text, "t.toml")
+
+
+def test_unknown_profile_and_experiment():
+    with pytest.raises(InputError, match="has no profile 'huge'"):
+        load_experiment("references").runs("huge")
+    with pytest.raises(InputError, match="unknown experiment 'fig99'; known experiments: references"):
+        load_experiment("fig99")
+
+
+def test_builtin_references_experiment_resolves(reg):
+    exp = load_experiment("references")
+    for profile in exp.profiles:
+        runs = exp.runs(profile)
+        assert len(runs) == 12
+        for r in runs:
+            resolve(r, reg)
