@@ -32,6 +32,9 @@ class Algorithm:
     default_eval_every: int | None = None  # in budget units; None: once, at the end
     default_eval_episodes: int | None = None  # None: the algorithm does not take it
     description: str = ""
+    # Checks of a config beyond its types (files it names, values that must agree), run before any
+    # run starts; raises harness.errors.InputError with one sentence.
+    validate: Callable[[Any], None] | None = None
 
 
 @dataclass

@@ -134,6 +134,8 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
         raise InputError(f"{algo.name} does not take eval_episodes")
     eval_episodes = _positive("eval_episodes", eval_episodes) if eval_episodes is not None else algo.default_eval_episodes
     config = resolve_config(algo, dict(spec.config))
+    if algo.validate is not None:
+        algo.validate(config)
     resolved = RunSpec(
         algorithm=spec.algorithm,
         env=spec.env,

@@ -1,0 +1,343 @@
+"""Behaviour cloning of reactive behaviours (thesis 3.3): one trainer, five schedules as data.
+
+Online imitation, as in the thesis author's code: in the phase being learned the learner's action is
+executed and the expert's action for the state it reached is the label (MSE, Adam, one update per
+step). Phase switching and the gripper stay scripted for the reactive schedules; `bc-e2e` is one
+network with four outputs that acts, and is labelled, over the whole episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from harness.envs import fetch
+from harness.envs.fetch import Phase
+from harness.errors import InputError
+from harness.plugin import Algorithm, RunContext, eval_seed, train_seed
+
+BEHAVIOURS = {"approach": Phase.APPROACH, "manipulate": Phase.MANIPULATE, "retract": Phase.RETRACT}
+E2E = "e2e"
+FETCH = {fetch.FAMILY: ("sparse", "dense")}
+
+
+# ---------------------------------------------------------------- schedules
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How an algorithm learns: its stages in order, who acts in phases already learned, when to freeze.
+
+    `earlier_learned_act`: in a later stage, the behaviours learned before act in their phases
+    (sequential) or the scripted expert does (separate). `freeze_after`: the stage after which the
+    feature extractor stops learning.
+    """
+
+    stages: tuple[str, ...]
+    earlier_learned_act: bool
+    freeze_after: str | None
+
+    def acting(self, stage_index: int) -> tuple[str, ...]:
+        """The learned heads that act while stage `stage_index` trains (and is evaluated)."""
+        if self.stages == (E2E,):
+            return (E2E,)
+        return self.stages[: stage_index + 1] if self.earlier_learned_act else (self.stages[stage_index],)
+
+
+REACTIVE = ("approach", "manipulate", "retract")
+SCHEDULES = {
+    "bc-e2e": Schedule((E2E,), False, None),
+    "bc-sequential": Schedule(REACTIVE, True, None),
+    "bc-sequential-freeze": Schedule(REACTIVE, True, "approach"),
+    "bc-separate": Schedule(REACTIVE, False, None),
+    "bc-separate-freeze": Schedule(REACTIVE, False, "approach"),
+}
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    lr: float = 1e-4
+    hidden: int = 128
+    init_from: str = ""  # a checkpoint (.pt) of this algorithm: continue after its last finished stage
+    eval_only: bool = False  # evaluate the init_from model with every behaviour learned; no training
+
+
+@dataclass(frozen=True)
+class ReactiveConfig(BCConfig):
+    # Stage budgets in training episodes (the author's README); a stage also ends at 100% success.
+    approach_episodes: int = 2500
+    manipulate_episodes: int = 2000
+    retract_episodes: int = 3000
+    stop_after: str = ""  # train the schedule up to and including this stage only
+
+
+_DEFAULTS = ReactiveConfig()
+REACTIVE_BUDGET = _DEFAULTS.approach_episodes + _DEFAULTS.manipulate_episodes + _DEFAULTS.retract_episodes  # total cap
+
+
+# ---------------------------------------------------------------- network
+
+
+class ReactiveNet(nn.Module):
+    """28 -> hidden -> hidden (ELU) feature extractor with one linear head per behaviour (thesis 3.3.2)."""
+
+    def __init__(self, heads: dict[str, int], hidden: int = 128) -> None:
+        super().__init__()
+        self.features = nn.Sequential(nn.Linear(fetch.OBS_DIM, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU())
+        self.heads = nn.ModuleDict({name: nn.Linear(hidden, n) for name, n in heads.items()})
+
+    def forward(self, x: torch.Tensor, head: str) -> torch.Tensor:
+        return self.heads[head](self.features(x))
+
+
+def head_sizes(schedule: Schedule) -> dict[str, int]:
+    return {E2E: fetch.ACTION_DIM} if schedule.stages == (E2E,) else {s: 3 for s in schedule.stages}
+
+
+def label(stage: str, phase: Phase, obs: dict) -> np.ndarray:
+    """The expert's action for this state, clipped to the action range: xyz, plus the gripper for e2e."""
+    xyz = fetch.expert_label(phase, obs)
+    return np.append(xyz, np.float32(fetch.GRIPPER[phase])) if stage == E2E else xyz
+
+
+def learns(stage: str, phase: Phase) -> bool:
+    """Whether the learner acts and is labelled in `phase` during `stage`."""
+    return stage == E2E or BEHAVIOURS.get(stage) == phase
+
+
+# ---------------------------------------------------------------- acting
+
+
+class LearnedController:
+    """Scripted phase switching and gripper; the given learned heads move the gripper in their phases.
+
+    With the e2e head, the network's four outputs are the whole action in every phase.
+    """
+
+    def __init__(self, net: ReactiveNet, heads: tuple[str, ...]) -> None:
+        self.net = net
+        self.heads = {BEHAVIOURS[h]: h for h in heads if h != E2E}
+        self.e2e = E2E in heads
+        self.tracker = fetch.PhaseTracker()
+
+    def reset(self, obs: dict) -> None:
+        self.tracker.reset()
+
+    def act(self, obs: dict) -> np.ndarray:
+        return self.action(self.tracker.update(obs), obs)
+
+    def action(self, phase: Phase, obs: dict) -> np.ndarray:
+        """The action in `phase` (already detected by the caller's tracker)."""
+        if self.e2e or phase in self.heads:
+            with torch.inference_mode():
+                out = self.net(torch.from_numpy(fetch.policy_input(obs)), E2E if self.e2e else self.heads[phase]).numpy()
+        if self.e2e:
+            return np.clip(out, -1.0, 1.0).astype(np.float32)
+        action = np.empty(fetch.ACTION_DIM, dtype=np.float32)
+        action[:3] = out if phase in self.heads else fetch.scripted_motion(phase, obs)
+        action[3] = fetch.GRIPPER[phase]
+        return np.clip(action, -1.0, 1.0, out=action)
+
+
+def evaluate(env: Any, net: ReactiveNet, heads: tuple[str, ...], seed: int, episodes: int) -> float:
+    """Success rate of the controller with `heads` learned, on the run's evaluation seeds."""
+    controller = LearnedController(net, heads)
+    return sum(fetch.rollout(env, controller, eval_seed(seed, j)).success for j in range(episodes)) / episodes
+
+
+# ---------------------------------------------------------------- training
+
+
+def trainable(net: ReactiveNet, stage: str, frozen: bool) -> list[nn.Parameter]:
+    params = list(net.heads[stage].parameters())
+    return params if frozen else list(net.features.parameters()) + params
+
+
+def train_episode(
+    env: Any, net: ReactiveNet, opt: torch.optim.Optimizer, stage: str, acting: tuple[str, ...], seed: int
+) -> tuple[int, int, float]:
+    """One online-imitation episode; returns (env steps, learned steps, summed MSE over the learned steps)."""
+    obs, _ = env.reset(seed=seed)
+    helper = LearnedController(net, tuple(h for h in acting if h != stage))  # acts outside the learned phase
+    tracker = fetch.PhaseTracker()
+    steps, learned, loss_sum, done = 0, 0, 0.0, False
+    while not done:
+        phase = tracker.update(obs)
+        if learns(stage, phase):
+            out = net(torch.from_numpy(fetch.policy_input(obs)), stage)
+            loss = nn.functional.mse_loss(out, torch.from_numpy(label(stage, phase, obs)))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            loss_sum += loss.item()
+            learned += 1
+            act = out.detach().numpy()
+            if stage == E2E:
+                action = np.clip(act, -1.0, 1.0).astype(np.float32)
+            else:
+                action = np.append(np.clip(act, -1.0, 1.0), np.float32(fetch.GRIPPER[phase])).astype(np.float32)
+        else:
+            action = helper.action(phase, obs)
+        obs, _, terminated, truncated, _ = env.step(action)
+        steps += 1
+        done = terminated or truncated
+    return steps, learned, loss_sum
+
+
+def stage_budgets(config: BCConfig, schedule: Schedule, total: int) -> dict[str, int]:
+    if schedule.stages == (E2E,):
+        return {E2E: total}
+    return {s: getattr(config, f"{s}_episodes") for s in schedule.stages}
+
+
+CHECKPOINT_KEYS = {"algorithm", "hidden", "stages_done", "frozen", "episodes", "env_steps", "model"}
+
+
+def save_checkpoint(path: Path, net: ReactiveNet, **state: Any) -> None:
+    """Weights and counters at a stage boundary. Adam starts afresh each stage and the episode seeds
+    follow the counters, so a run continued from here repeats the uninterrupted run exactly."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save({**state, "model": net.state_dict()}, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str) -> dict[str, Any]:
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise InputError(f"checkpoint {path} does not exist") from None
+    except Exception as exc:
+        raise InputError(f"checkpoint {path} cannot be read as a torch checkpoint ({type(exc).__name__})") from None
+    if not isinstance(ckpt, dict) or not CHECKPOINT_KEYS <= set(ckpt):
+        raise InputError(f"checkpoint {path} was not written by a behaviour-cloning run")
+    return ckpt
+
+
+def check_checkpoint(name: str, config: BCConfig, ckpt: dict[str, Any], path: str) -> None:
+    """A checkpoint fits this run only if it is this algorithm's, with this network's shapes."""
+    if ckpt["algorithm"] != name:
+        raise InputError(f"checkpoint {path} is from {ckpt['algorithm']}, not {name}")
+    expected = ReactiveNet(head_sizes(SCHEDULES[name]), config.hidden).state_dict()
+    got = ckpt["model"]
+    if set(got) != set(expected) or any(tuple(got[k].shape) != tuple(v.shape) for k, v in expected.items()):
+        raise InputError(f"checkpoint {path} has another network shape than {name} with hidden={config.hidden}")
+
+
+def make_validate(name: str):
+    schedule = SCHEDULES[name]
+
+    def validate(config: BCConfig) -> None:
+        stop = getattr(config, "stop_after", "")
+        if stop and stop not in schedule.stages:
+            raise InputError(f"unknown stage {stop!r} for {name}; its stages: {', '.join(schedule.stages)}")
+        if config.eval_only and not config.init_from:
+            raise InputError(f"eval_only needs init_from=PATH, the checkpoint of a finished {name} run")
+        if config.hidden <= 0 or config.lr <= 0:
+            raise InputError(f"lr and hidden of {name} must be positive")
+        for s in schedule.stages:
+            if s != E2E and getattr(config, f"{s}_episodes") <= 0:
+                raise InputError(f"{s}_episodes of {name} must be positive")
+        if config.init_from:
+            check_checkpoint(name, config, load_checkpoint(config.init_from), config.init_from)
+
+    return validate
+
+
+def make_train(name: str):
+    schedule = SCHEDULES[name]
+
+    def train(ctx: RunContext) -> dict[str, Any]:
+        spec, config = ctx.spec, ctx.config
+        torch.manual_seed(spec.seed)
+        net = ReactiveNet(head_sizes(schedule), config.hidden)
+        stages_done: list[str] = []
+        frozen = False
+        episodes = env_steps = 0
+        if config.init_from:
+            ckpt = load_checkpoint(config.init_from)
+            net.load_state_dict(ckpt["model"])
+            stages_done, frozen = list(ckpt["stages_done"]), bool(ckpt["frozen"])
+            episodes, env_steps = int(ckpt["episodes"]), int(ckpt["env_steps"])
+        net.features.requires_grad_(not frozen)
+        env = fetch.make_env(spec.reward)
+        every, n_eval = spec.eval_every, spec.eval_episodes
+        budgets = stage_budgets(config, schedule, spec.episodes)
+        stop = getattr(config, "stop_after", "") or schedule.stages[-1]
+        todo = [] if config.eval_only else [s for s in schedule.stages[: schedule.stages.index(stop) + 1] if s not in stages_done]
+        figures: dict[str, Any] = {}
+        first_full: int | None = None
+
+        def point(stage: str, heads: tuple[str, ...], loss: float | None) -> float:
+            success = evaluate(env, net, heads, spec.seed, n_eval)
+            ctx.log(episode=episodes, env_step=env_steps, stage=stage, success_rate=success, train_mse=loss)
+            return success
+
+        # Episode 0: the untrained controller, the baseline every learning curve starts from.
+        baseline = point(todo[0], schedule.acting(schedule.stages.index(todo[0])), None) if todo and not stages_done else None
+        for k, stage in enumerate(todo):
+            acting = schedule.acting(schedule.stages.index(stage))
+            # A fresh Adam per stage, as each of the author's stage scripts had (fused: same maths, 1.5x faster).
+            opt = torch.optim.Adam(trainable(net, stage, frozen), lr=config.lr, fused=True)
+            used, losses, labelled = 0, 0.0, 0
+            success = baseline if k == 0 else None
+            while used < budgets[stage] and episodes < spec.episodes and success != 1.0:
+                steps, learned, loss_sum = train_episode(env, net, opt, stage, acting, train_seed(spec.seed, episodes))
+                used, episodes, env_steps = used + 1, episodes + 1, env_steps + steps
+                losses, labelled = losses + loss_sum, labelled + learned
+                end = used == budgets[stage] or episodes == spec.episodes
+                if used % every == 0 or end:
+                    success = point(stage, acting, losses / labelled if labelled else None)
+                    losses, labelled = 0.0, 0
+            figures[f"{stage}_episodes"] = used
+            figures[f"{stage}_success"] = success
+            if success == 1.0 and stage == schedule.stages[-1] and first_full is None:
+                first_full = episodes
+            stages_done.append(stage)
+            if schedule.freeze_after == stage:
+                frozen = True
+                net.features.requires_grad_(False)
+            state = {"algorithm": name, "hidden": config.hidden, "stages_done": stages_done, "frozen": frozen}
+            for file in (f"stage-{stage}.pt", "checkpoint.pt"):
+                save_checkpoint(ctx.run_dir / file, net, **state, episodes=episodes, env_steps=env_steps)
+            if episodes >= spec.episodes:
+                break
+        final = point("final", schedule.stages, None)
+        env.close()
+        return {
+            "episodes": episodes,
+            "env_steps": env_steps,
+            "success_rate": final,
+            "episodes_to_100": first_full,
+            "stages_done": ",".join(stages_done),
+            **figures,
+        }
+
+    return train
+
+
+def _algorithm(name: str, description: str) -> Algorithm:
+    reactive = SCHEDULES[name].stages != (E2E,)
+    return Algorithm(
+        name=name,
+        envs=FETCH,
+        config=ReactiveConfig if reactive else BCConfig,
+        train=make_train(name),
+        budget_units=("episodes",),
+        default_budget=REACTIVE_BUDGET if reactive else 20000,  # e2e: the thesis's 20000 episodes
+        default_eval_every=100,
+        default_eval_episodes=100,
+        description=description,
+        validate=make_validate(name),
+    )
+
+
+BC_E2E = _algorithm("bc-e2e", "end-to-end behaviour cloning: one 4-output network over the whole episode")
+BC_SEQUENTIAL = _algorithm("bc-sequential", "approach, manipulate, retract learned in turn; learned ones act later")
+BC_SEQUENTIAL_FREEZE = _algorithm("bc-sequential-freeze", "sequential, feature extractor frozen after approach")
+BC_SEPARATE = _algorithm("bc-separate", "each behaviour learned with the others scripted")
+BC_SEPARATE_FREEZE = _algorithm("bc-separate-freeze", "separate, feature extractor frozen after approach")
