@@ -2,7 +2,7 @@ import pytest
 
 from harness import registry
 from harness.errors import InputError
-from harness.spec import RunSpec, load_experiment, parse_experiment, parse_sets, resolve, run_id
+from harness.spec import PROFILES, RunSpec, builtin_experiments, load_experiment, parse_experiment, parse_sets, resolve, run_id
 
 
 @pytest.fixture
@@ -133,14 +133,22 @@ def test_malformed_experiments_are_refused(text, message):
 def test_unknown_profile_and_experiment():
     with pytest.raises(InputError, match="has no profile 'huge'"):
         load_experiment("references").runs("huge")
-    with pytest.raises(InputError, match="unknown experiment 'fig99'; known experiments: references"):
+    with pytest.raises(InputError, match="unknown experiment 'fig99'; known experiments: fig12, references"):
         load_experiment("fig99")
 
 
-def test_builtin_references_experiment_resolves(reg):
-    exp = load_experiment("references")
+@pytest.mark.parametrize("name", builtin_experiments())
+def test_builtin_experiments_resolve_in_every_profile(reg, name):
+    exp = load_experiment(name)
+    assert set(PROFILES) <= set(exp.profiles)
     for profile in exp.profiles:
         runs = exp.runs(profile)
-        assert len(runs) == 12
-        for r in runs:
-            resolve(r, reg)
+        assert len(runs) == len({run_id(resolve(r, reg)[0]) for r in runs})
+
+
+def test_fig12_profiles_keep_the_thesis_budgets(reg):
+    thesis = {r.algorithm: resolve(r, reg)[0] for r in load_experiment("fig12").runs("thesis")}
+    assert thesis["bc-e2e"].episodes == 20000
+    assert thesis["bc-separate-freeze"].config["approach_episodes"] == 2500
+    assert (thesis["bc-sequential"].config["manipulate_episodes"], thesis["bc-sequential"].config["retract_episodes"]) == (2000, 3000)
+    assert all(s.eval_episodes == 100 for s in thesis.values())

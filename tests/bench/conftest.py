@@ -14,6 +14,8 @@ RATES: dict[str, float] = {}  # benchmark name -> env steps per second (median r
 RATIOS = [
     ("Fetch env step through the harness / raw mj_step x20", "fetch_harness_step", "fetch_raw_physics"),
     ("Fetch expert rollout (controller + env) / raw mj_step x20", "fetch_expert_rollout", "fetch_raw_physics"),
+    ("BC training loop, bc-e2e (update every step) / raw", "bc-e2e_train", "fetch_raw_physics"),
+    ("BC training loop, bc-separate approach stage / raw", "bc-separate_train", "fetch_raw_physics"),
 ]
 
 

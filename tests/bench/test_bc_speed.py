@@ -1,0 +1,34 @@
+"""The behaviour-cloning training loop (one Adam update per learned step) against raw physics."""
+
+import pytest
+import torch
+
+from algorithms.reactive_bc import SCHEDULES, ReactiveNet, head_sizes, train_episode, trainable
+from harness.envs import fetch
+from harness.plugin import train_seed
+
+from .conftest import record
+
+pytestmark = pytest.mark.bench
+EPISODES = 10
+
+
+@pytest.mark.parametrize("algorithm", ["bc-e2e", "bc-separate"])
+def test_bc_training_loop(benchmark, algorithm):
+    """bc-e2e updates on every step; bc-separate's approach stage on the approach steps only."""
+    torch.set_num_threads(1)
+    env = fetch.make_env("sparse")
+    schedule = SCHEDULES[algorithm]
+    torch.manual_seed(0)
+    net = ReactiveNet(head_sizes(schedule))
+    stage = schedule.stages[0]
+    opt = torch.optim.Adam(trainable(net, stage, False), lr=1e-4, fused=True)
+    counter = iter(range(10**6))
+
+    def loop():
+        for _ in range(EPISODES):
+            train_episode(env, net, opt, stage, schedule.acting(0), train_seed(0, next(counter)))
+
+    benchmark.pedantic(loop, rounds=5, warmup_rounds=1)
+    record(benchmark, f"{algorithm}_train", EPISODES * fetch.EPISODE_STEPS)
+    env.close()
