@@ -17,7 +17,7 @@ EXPERIMENTS = ("references", "fig12")
 
 
 def install(session: nox.Session) -> None:
-    session.install("-c", "constraints.txt", "-e", ".[dev]")
+    session.install("-c", "constraints.txt", "-e", ".[dev,ray]")
 
 
 @nox.session(python=PYTHON)

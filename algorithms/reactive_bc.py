@@ -8,14 +8,15 @@ network with four outputs that acts, and is labelled, over the whole episode.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
+from harness import checkpoint
 from harness.envs import fetch
 from harness.envs.fetch import Phase
 from harness.errors import InputError
@@ -195,25 +196,13 @@ def stage_budgets(config: BCConfig, schedule: Schedule, total: int) -> dict[str,
     return {s: getattr(config, f"{s}_episodes") for s in schedule.stages}
 
 
-CHECKPOINT_KEYS = {"algorithm", "hidden", "stages_done", "frozen", "episodes", "env_steps", "model"}
+STAGE_KEYS = {"algorithm", "hidden", "stages_done", "frozen", "episodes", "env_steps", "model"}
 
 
-def save_checkpoint(path: Path, net: ReactiveNet, **state: Any) -> None:
-    """Weights and counters at a stage boundary. Adam starts afresh each stage and the episode seeds
-    follow the counters, so a run continued from here repeats the uninterrupted run exactly."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({**state, "model": net.state_dict()}, tmp)
-    tmp.replace(path)
-
-
-def load_checkpoint(path: str) -> dict[str, Any]:
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise InputError(f"checkpoint {path} does not exist") from None
-    except Exception as exc:
-        raise InputError(f"checkpoint {path} cannot be read as a torch checkpoint ({type(exc).__name__})") from None
-    if not isinstance(ckpt, dict) or not CHECKPOINT_KEYS <= set(ckpt):
+def load_stage_checkpoint(path: str) -> dict[str, Any]:
+    """A checkpoint to start from (`init_from`): a stage-<name>.pt or checkpoint.pt of a BC run."""
+    ckpt = checkpoint.load(path)
+    if not STAGE_KEYS <= set(ckpt):
         raise InputError(f"checkpoint {path} was not written by a behaviour-cloning run")
     return ckpt
 
@@ -243,9 +232,45 @@ def make_validate(name: str):
             if s != E2E and getattr(config, f"{s}_episodes") <= 0:
                 raise InputError(f"{s}_episodes of {name} must be positive")
         if config.init_from:
-            check_checkpoint(name, config, load_checkpoint(config.init_from), config.init_from)
+            check_checkpoint(name, config, load_stage_checkpoint(config.init_from), config.init_from)
 
     return validate
+
+
+@dataclass
+class Progress:
+    """Everything a run has counted: saved in every checkpoint, so a resumed run goes on exactly."""
+
+    todo: list[str]  # the stages this run trains, in order
+    k: int = 0  # index into todo of the stage in progress
+    used: int = 0  # training episodes of the stage in progress
+    episodes: int = 0  # training episodes in all
+    env_steps: int = 0
+    losses: float = 0.0  # summed MSE since the last evaluation point
+    labelled: int = 0  # learned steps since the last evaluation point
+    success: float | None = None  # the stage's last evaluation
+    stages_done: list[str] = dataclasses.field(default_factory=list)
+    frozen: bool = False
+    figures: dict[str, Any] = dataclasses.field(default_factory=dict)
+    first_full: int | None = None  # training episodes when the last stage first reached 100%
+
+
+def start(ctx: RunContext, name: str, net: ReactiveNet) -> tuple[Progress, dict[str, Any] | None]:
+    """The run's progress: continued from its own checkpoint, from `init_from`, or new."""
+    schedule, config = SCHEDULES[name], ctx.config
+    if ctx.resume is not None:
+        net.load_state_dict(ctx.resume["model"])
+        torch.set_rng_state(ctx.resume["torch_rng"])
+        return Progress(**ctx.resume["progress"]), ctx.resume.get("optimizer")
+    done, frozen, episodes, env_steps = [], False, 0, 0
+    if config.init_from:
+        ckpt = load_stage_checkpoint(config.init_from)
+        net.load_state_dict(ckpt["model"])
+        done, frozen = list(ckpt["stages_done"]), bool(ckpt["frozen"])
+        episodes, env_steps = int(ckpt["episodes"]), int(ckpt["env_steps"])
+    stop = getattr(config, "stop_after", "") or schedule.stages[-1]
+    todo = [] if config.eval_only else [s for s in schedule.stages[: schedule.stages.index(stop) + 1] if s not in done]
+    return Progress(todo, episodes=episodes, env_steps=env_steps, stages_done=done, frozen=frozen), None
 
 
 def make_train(name: str):
@@ -255,66 +280,62 @@ def make_train(name: str):
         spec, config = ctx.spec, ctx.config
         torch.manual_seed(spec.seed)
         net = ReactiveNet(head_sizes(schedule), config.hidden)
-        stages_done: list[str] = []
-        frozen = False
-        episodes = env_steps = 0
-        if config.init_from:
-            ckpt = load_checkpoint(config.init_from)
-            net.load_state_dict(ckpt["model"])
-            stages_done, frozen = list(ckpt["stages_done"]), bool(ckpt["frozen"])
-            episodes, env_steps = int(ckpt["episodes"]), int(ckpt["env_steps"])
-        net.features.requires_grad_(not frozen)
+        p, optimizer_state = start(ctx, name, net)
         env = fetch.make_env(spec.reward)
-        every, n_eval = spec.eval_every, spec.eval_episodes
         budgets = stage_budgets(config, schedule, spec.episodes)
-        stop = getattr(config, "stop_after", "") or schedule.stages[-1]
-        todo = [] if config.eval_only else [s for s in schedule.stages[: schedule.stages.index(stop) + 1] if s not in stages_done]
-        figures: dict[str, Any] = {}
-        first_full: int | None = None
 
         def point(stage: str, heads: tuple[str, ...], loss: float | None) -> float:
-            success = evaluate(env, net, heads, spec.seed, n_eval)
-            ctx.log(episode=episodes, env_step=env_steps, stage=stage, success_rate=success, train_mse=loss)
+            success = evaluate(env, net, heads, spec.seed, spec.eval_episodes)
+            ctx.log(episode=p.episodes, env_step=p.env_steps, stage=stage, success_rate=success, train_mse=loss)
             return success
 
-        # Episode 0: the untrained controller, the baseline every learning curve starts from.
-        baseline = point(todo[0], schedule.acting(schedule.stages.index(todo[0])), None) if todo and not stages_done else None
-        for k, stage in enumerate(todo):
+        def save(opt: torch.optim.Optimizer | None, files: tuple[str, ...] = ()) -> None:
+            state = {"algorithm": name, "hidden": config.hidden, "stages_done": p.stages_done, "frozen": p.frozen}
+            state |= {"episodes": p.episodes, "env_steps": p.env_steps, "model": net.state_dict()}
+            for file in files:  # stage checkpoints: what init_from starts from
+                checkpoint.save(ctx.run_dir / file, state)
+            ctx.checkpoint(
+                state
+                | {"progress": dataclasses.asdict(p), "torch_rng": torch.get_rng_state()}
+                | ({"optimizer": opt.state_dict()} if opt else {})
+            )
+
+        if ctx.resume is None and p.todo and not p.stages_done:
+            # Episode 0: the untrained controller, the baseline every learning curve starts from.
+            p.success = point(p.todo[0], schedule.acting(schedule.stages.index(p.todo[0])), None)
+        while p.k < len(p.todo) and p.episodes < spec.episodes:
+            stage = p.todo[p.k]
             acting = schedule.acting(schedule.stages.index(stage))
+            net.features.requires_grad_(not p.frozen)
             # A fresh Adam per stage, as each of the author's stage scripts had (fused: same maths, 1.5x faster).
-            opt = torch.optim.Adam(trainable(net, stage, frozen), lr=config.lr, fused=True)
-            used, losses, labelled = 0, 0.0, 0
-            success = baseline if k == 0 else None
-            while used < budgets[stage] and episodes < spec.episodes and success != 1.0:
-                steps, learned, loss_sum = train_episode(env, net, opt, stage, acting, train_seed(spec.seed, episodes))
-                used, episodes, env_steps = used + 1, episodes + 1, env_steps + steps
-                losses, labelled = losses + loss_sum, labelled + learned
-                end = used == budgets[stage] or episodes == spec.episodes
-                if used % every == 0 or end:
-                    success = point(stage, acting, losses / labelled if labelled else None)
-                    losses, labelled = 0.0, 0
-            figures[f"{stage}_episodes"] = used
-            figures[f"{stage}_success"] = success
-            if success == 1.0 and stage == schedule.stages[-1] and first_full is None:
-                first_full = episodes
-            stages_done.append(stage)
-            if schedule.freeze_after == stage:
-                frozen = True
-                net.features.requires_grad_(False)
-            state = {"algorithm": name, "hidden": config.hidden, "stages_done": stages_done, "frozen": frozen}
-            for file in (f"stage-{stage}.pt", "checkpoint.pt"):
-                save_checkpoint(ctx.run_dir / file, net, **state, episodes=episodes, env_steps=env_steps)
-            if episodes >= spec.episodes:
-                break
+            opt = torch.optim.Adam(trainable(net, stage, p.frozen), lr=config.lr, fused=True)
+            if optimizer_state is not None:  # resuming mid-stage
+                opt.load_state_dict(optimizer_state)
+                optimizer_state = None
+            while p.used < budgets[stage] and p.episodes < spec.episodes and p.success != 1.0:
+                steps, learned, loss_sum = train_episode(env, net, opt, stage, acting, train_seed(spec.seed, p.episodes))
+                p.used, p.episodes, p.env_steps = p.used + 1, p.episodes + 1, p.env_steps + steps
+                p.losses, p.labelled = p.losses + loss_sum, p.labelled + learned
+                if p.used % spec.eval_every == 0 or p.used == budgets[stage] or p.episodes == spec.episodes:
+                    p.success = point(stage, acting, p.losses / p.labelled if p.labelled else None)
+                    p.losses, p.labelled = 0.0, 0
+                    save(opt)
+            p.figures[f"{stage}_episodes"], p.figures[f"{stage}_success"] = p.used, p.success
+            if p.success == 1.0 and stage == schedule.stages[-1] and p.first_full is None:
+                p.first_full = p.episodes
+            p.stages_done.append(stage)
+            p.frozen = p.frozen or schedule.freeze_after == stage
+            p.k, p.used, p.success = p.k + 1, 0, None
+            save(None, (f"stage-{stage}.pt",))
         final = point("final", schedule.stages, None)
         env.close()
         return {
-            "episodes": episodes,
-            "env_steps": env_steps,
+            "episodes": p.episodes,
+            "env_steps": p.env_steps,
             "success_rate": final,
-            "episodes_to_100": first_full,
-            "stages_done": ",".join(stages_done),
-            **figures,
+            "episodes_to_100": p.first_full,
+            "stages_done": ",".join(p.stages_done),
+            **p.figures,
         }
 
     return train
@@ -333,6 +354,7 @@ def _algorithm(name: str, description: str) -> Algorithm:
         default_eval_episodes=100,
         description=description,
         validate=make_validate(name),
+        resumable=True,
     )
 
 

@@ -65,6 +65,8 @@ def build_parser() -> Parser:
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--episodes", type=positive_int)
     budget.add_argument("--steps", type=positive_int)
+    p.add_argument("--eval-every", type=positive_int, help="evaluation points every N budget units (default: the algorithm's)")
+    p.add_argument("--eval-episodes", type=positive_int, help="episodes per evaluation point (default: the algorithm's)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--results", default="results")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
@@ -74,7 +76,8 @@ def build_parser() -> Parser:
     p.add_argument("--profile")
     p.add_argument("--seeds", type=positive_int)
     p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
-    p.add_argument("--executor", choices=("local",), default="local")
+    p.add_argument("--executor", choices=runner.EXECUTORS, default="local")
+    p.add_argument("--address", help="a running Ray cluster (with --executor ray); default: a new local instance")
     p.add_argument("--results", default="results")
     return parser
 
@@ -112,6 +115,8 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def describe(outcome: runner.Outcome, store: Store) -> str:
+    for note in outcome.notes:
+        print(f"note: {outcome.run_id}: {note}", file=sys.stderr)
     where = store.run_dir(outcome.run_id)
     if outcome.status == "failed":
         return f"FAILED {outcome.run_id}: {outcome.error} (see {where / 'failed.json'})"
@@ -134,6 +139,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         seed=args.seed,
         episodes=args.episodes,
         steps=args.steps,
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
         config=parse_sets(args.sets),
     )
     resolved, _ = resolve(spec, reg)
@@ -176,12 +183,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     reg = registry.load()
     exp = load_experiment(args.experiment)
     profile = args.profile or exp.default_profile
+    if args.address and args.executor != "ray":
+        raise InputError("--address names a Ray cluster: give it with --executor ray")
     specs = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # validate all before any runs
     store = Store(args.results)
     tables = store.table_dir(exp.name)
     store.check_writable()
-    print(f"{exp.name} ({profile}): {len(specs)} runs, {args.workers} workers, results in {store.root}", file=sys.stderr)
-    outcomes = runner.sweep(specs, str(store.root), workers=args.workers)
+    print(f"{exp.name} ({profile}): {len(specs)} runs, {args.workers} {args.executor} workers, results in {store.root}", file=sys.stderr)
+    outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address)
     for o in outcomes:
         print(describe(o, store))
     atomic_write_text(tables / "runs.csv", runs_table(outcomes, profile))

@@ -6,7 +6,7 @@ A plugin module imports this file (and the env adapters) only: never the runner 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,6 +32,8 @@ class Algorithm:
     default_eval_every: int | None = None  # in budget units; None: once, at the end
     default_eval_episodes: int | None = None  # None: the algorithm does not take it
     description: str = ""
+    # Whether `train` can continue from `ctx.resume` (its own last `ctx.checkpoint`) bit for bit.
+    resumable: bool = False
     # Checks of a config beyond its types (files it names, values that must agree), run before any
     # run starts; raises harness.errors.InputError with one sentence.
     validate: Callable[[Any], None] | None = None
@@ -46,11 +48,22 @@ class RunContext:
     run_dir: Path
     metrics: MetricsLog
     device: str = "cpu"
-    extra: dict[str, Any] = field(default_factory=dict)
+    resume: dict[str, Any] | None = None  # this run's last checkpoint, when an unfinished run continues
 
     def log(self, **row: Any) -> None:
         """Record one evaluation point (a row of metrics.csv)."""
         self.metrics.log(row)
+
+    def checkpoint(self, state: dict[str, Any]) -> None:
+        """Save the state to continue from after a crash: `ctx.resume` gets it back on the rerun.
+
+        The metrics rows written so far and the wall time are saved with it, so a resumed run's
+        metrics.csv and wall_s carry on where the checkpoint left them.
+        """
+        from harness import checkpoint
+
+        meta = {"run_id": self.run_dir.name, "metrics_rows": len(self.metrics.rows), "wall_s": self.metrics.elapsed()}
+        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT, {**state, "resume_meta": meta})
 
 
 # Episode seeds. Training and evaluation seeds are disjoint by construction (even / odd), and runs

@@ -6,6 +6,7 @@ its own, so every plugin takes the same path in.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
@@ -14,6 +15,7 @@ from harness.errors import InputError
 from harness.plugin import Algorithm
 
 GROUP = "rrlbench.algorithms"
+NAME = re.compile(r"^[a-z0-9][a-z0-9._-]*$")  # names become parts of run-folder names
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,9 @@ def load() -> Registry:
     for ep in entry_points(group=GROUP):
         if ep.name in algorithms:
             continue  # the same distribution seen twice on sys.path
+        if not NAME.match(ep.name):
+            broken[ep.name] = "its name is not lower-case letters, digits, '.', '_' and '-'"
+            continue
         try:
             obj = ep.load()
         except Exception as exc:  # a third party's bug must not take the harness down

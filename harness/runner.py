@@ -1,30 +1,36 @@
-"""Runs resolved specs: one in this process, or a sweep over a local process pool.
+"""Runs resolved specs: one in this process, or a sweep over a local process pool or Ray.
 
-Finished runs (a valid summary.json) are skipped; a run that raises is marked failed and the sweep
-goes on. Workers are spawned, not forked, so torch and MuJoCo start clean in each.
+Finished runs (a summary.json whose files check out) are skipped; damaged ones are redone; an
+unfinished run of a resumable algorithm continues from its last checkpoint; a run that raises is
+marked failed and the sweep goes on. Local workers are spawned, not forked, so torch and MuJoCo
+start clean in each. With Ray each run is a task declaring its CPU (and GPU), and the task itself
+writes its run folder, so DIR must be a path every Ray node sees (one machine, or a shared file system).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
-import time
 import traceback
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
 from harness import registry
 from harness.envs import FAMILIES
+from harness.errors import InputError
 from harness.plugin import RunContext
 from harness.provenance import provenance
 from harness.spec import RunSpec, resolve_config, run_id
-from harness.store import METRICS, Store
+from harness.store import CHECKPOINT, METRICS, Store
 from harness.telemetry import MetricsLog
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
+EXECUTORS = ("local", "ray")
 
 
 @dataclass(frozen=True)
@@ -34,6 +40,7 @@ class Outcome:
     status: str  # "done", "skipped" (already complete) or "failed"
     summary: dict[str, Any] | None = None
     error: str | None = None
+    notes: tuple[str, ...] = ()  # what the harness noticed: a damaged run redone, a resumed run
 
 
 def _set_threads() -> int:
@@ -47,44 +54,109 @@ def execute(spec: RunSpec, root: str, device: str = "cpu") -> Outcome:
     """Run one resolved spec into the store at `root` (in whichever process calls it)."""
     rid = run_id(spec)
     store = Store(root)
-    if (done := store.summary(rid)) is not None:
+    done, problem = store.verify(rid)
+    if done is not None:
         return Outcome(rid, spec, "skipped", done)
+    notes = [f"{problem}; redoing the run"] if problem else []
     algo = registry.load().algorithm(spec.algorithm)
     config = resolve_config(algo, spec.config)
     threads = _set_threads()
-    doc = {
-        "run_id": rid,
-        "spec": spec.to_dict(),
-        "device": device,
-        "provenance": {**provenance(), "torch_threads": threads},
-    }
-    run_dir = store.begin(rid, doc)
-    metrics = MetricsLog(run_dir / METRICS)
-    start = time.perf_counter()
+    folder = store.run_dir(rid)
+    resume, metrics = None, None
+    if not problem and algo.resumable and (folder / CHECKPOINT).exists():
+        from harness import checkpoint
+
+        try:
+            resume = checkpoint.load(folder / CHECKPOINT)
+            meta = resume["resume_meta"]
+            if meta["run_id"] != rid:
+                raise ValueError("it belongs to another run")
+            metrics = MetricsLog(folder / METRICS, keep_rows=meta["metrics_rows"], elapsed=meta["wall_s"])
+            notes.append(f"resumed from its checkpoint ({meta['metrics_rows']} evaluation points, {meta['wall_s']:.0f} s in)")
+        except (InputError, KeyError, TypeError, ValueError, OSError) as exc:
+            resume = None
+            notes.append(f"its checkpoint could not be used ({exc}); starting again from zero")
+    doc = {"run_id": rid, "spec": spec.to_dict(), "device": device, "provenance": {**provenance(), "torch_threads": threads}}
+    store.begin(rid, doc, resume=resume is not None)
+    metrics = metrics or MetricsLog(folder / METRICS)
+    ctx = RunContext(spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume)
     try:
-        figures = algo.train(RunContext(spec=spec, config=config, run_dir=run_dir, metrics=metrics, device=device))
+        figures = algo.train(ctx)
         missing = [k for k in ("episodes", "env_steps", *FAMILIES[spec.env].summary_keys) if k not in figures]
         if missing:
             raise RuntimeError(f"{spec.algorithm} returned no {', '.join(missing)}")
     except Exception as exc:
         error = f"{type(exc).__name__}: {exc}"
         store.fail(rid, error, traceback.format_exc())
-        return Outcome(rid, spec, "failed", error=error)
-    summary = {
-        "run_id": rid,
-        "algorithm": spec.algorithm,
-        "env": spec.env,
-        "reward": spec.reward,
-        "seed": spec.seed,
-        **figures,
-        "wall_s": round(time.perf_counter() - start, 3),
-    }
+        return Outcome(rid, spec, "failed", error=error, notes=tuple(notes))
+    base = {"run_id": rid, "algorithm": spec.algorithm, "env": spec.env, "reward": spec.reward, "seed": spec.seed}
+    summary = {**base, **figures, "wall_s": metrics.elapsed()}
     store.finish(rid, summary)
-    return Outcome(rid, spec, "done", summary)
+    return Outcome(rid, spec, "done", store.summary(rid), notes=tuple(notes))
 
 
-def sweep(specs: list[RunSpec], root: str, workers: int = 1, device: str = "cpu", progress: bool = True) -> list[Outcome]:
+# ---------------------------------------------------------------- sweeps
+
+
+def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str) -> Iterator[Outcome]:
+    if workers <= 1 or len(todo) <= 1:
+        for _, spec in todo:
+            yield execute(spec, root, device)
+        return
+    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(execute, spec, root, device): (rid, spec) for rid, spec in todo}
+        for fut in as_completed(futures):
+            rid, spec = futures[fut]
+            try:
+                yield fut.result()
+            except BrokenProcessPool:
+                Store(root).fail(rid, "its worker process died", "")
+                yield Outcome(rid, spec, "failed", error="its worker process died")
+            except Exception as exc:  # e.g. an unpicklable result
+                yield Outcome(rid, spec, "failed", error=f"{type(exc).__name__}: {exc}")
+
+
+def _ray(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, address: str | None) -> Iterator[Outcome]:
+    try:
+        import ray
+    except ImportError:
+        raise InputError("the ray executor needs Ray: pip install 'rrlbench[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        try:
+            if address:
+                ray.init(address=address, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        except Exception as exc:
+            raise InputError(f"cannot start or reach Ray at {address or 'a new local instance'} ({type(exc).__name__}: {exc})") from None
+    task = ray.remote(num_cpus=1, num_gpus=1 if device == "cuda" else 0, max_retries=0)(execute)
+    pending = {task.remote(spec, root, device): (rid, spec) for rid, spec in todo}
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            rid, spec = pending.pop(ready[0])
+            try:
+                yield ray.get(ready[0])
+            except Exception as exc:  # the task's process died, or Ray lost it
+                Store(root).fail(rid, f"its Ray task failed ({type(exc).__name__})", str(exc))
+                yield Outcome(rid, spec, "failed", error=f"its Ray task failed ({type(exc).__name__})")
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def sweep(
+    specs: list[RunSpec],
+    root: str,
+    workers: int = 1,
+    device: str = "cpu",
+    executor: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> list[Outcome]:
     """Run every spec (duplicates once), in spec order in the result; keeps going past failures."""
+    root = str(Path(root).resolve())  # Ray workers and spawned processes may not share our cwd
     store = Store(root)
     unique = list({run_id(s): s for s in specs}.items())
     outcomes: dict[str, Outcome] = {}
@@ -94,24 +166,9 @@ def sweep(specs: list[RunSpec], root: str, workers: int = 1, device: str = "cpu"
             outcomes[rid] = Outcome(rid, spec, "skipped", done)
         else:
             todo.append((rid, spec))
-    bar = tqdm(total=len(todo), desc="runs", unit="run", disable=not progress or not todo, leave=False)
-    if workers <= 1 or len(todo) <= 1:
-        for rid, spec in todo:
-            outcomes[rid] = execute(spec, root, device)
+    runs = _ray(todo, root, workers, device, address) if executor == "ray" else _local(todo, root, workers, device)
+    with tqdm(total=len(todo), desc="runs", unit="run", disable=not progress or not todo, leave=False) as bar:
+        for outcome in runs:
+            outcomes[outcome.run_id] = outcome
             bar.update()
-    else:
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = {pool.submit(execute, spec, root, device): (rid, spec) for rid, spec in todo}
-            for fut in as_completed(futures):
-                rid, spec = futures[fut]
-                try:
-                    outcomes[rid] = fut.result()
-                except BrokenProcessPool:
-                    outcomes[rid] = Outcome(rid, spec, "failed", error="its worker process died")
-                    store.fail(rid, "its worker process died", "")
-                except Exception as exc:  # e.g. an unpicklable result
-                    outcomes[rid] = Outcome(rid, spec, "failed", error=f"{type(exc).__name__}: {exc}")
-                bar.update()
-    bar.close()
     return [outcomes[rid] for rid, _ in unique]

@@ -6,6 +6,8 @@ never sees half a file. `summary.json` is written last: a run folder without it 
 
 from __future__ import annotations
 
+import csv
+import hashlib
 import json
 import os
 import re
@@ -15,7 +17,7 @@ from typing import Any
 
 from harness.errors import InputError
 
-SPEC, METRICS, SUMMARY, FAILED = "spec.json", "metrics.csv", "summary.json", "failed.json"
+SPEC, METRICS, SUMMARY, FAILED, CHECKPOINT = "spec.json", "metrics.csv", "summary.json", "failed.json", "checkpoint.pt"
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -44,6 +46,32 @@ def _read_json(path: Path) -> Any | None:
         return None
 
 
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def metrics_problem(path: Path, summary: dict[str, Any]) -> str | None:
+    """Why metrics.csv cannot be trusted beside this summary, or None.
+
+    The contract: one row per evaluation point, every row complete, the last one at the summary's
+    final episode and env step; when the summary carries the file's checksum, it must match.
+    """
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return "metrics.csv is missing or unreadable"
+    if len(rows) < 2 or any(len(r) != len(rows[0]) for r in rows):
+        return "metrics.csv is truncated or malformed"
+    expected = summary.get("metrics_sha256")
+    if expected is not None and expected != file_sha256(path):
+        return "metrics.csv does not match the checksum in summary.json"
+    last = dict(zip(rows[0], rows[-1], strict=True))
+    if (last.get("episode"), last.get("env_step")) != (str(summary.get("episodes")), str(summary.get("env_steps"))):
+        return "metrics.csv ends before the summary's final evaluation"
+    return None
+
+
 class Store:
     """A results folder: DIR/runs/<run-id>/..., DIR/tables/<experiment>/..., DIR/figures/..."""
 
@@ -67,25 +95,42 @@ class Store:
             raise InputError(f"run id {run_id!r} is not a safe folder name")
         return self.runs / run_id
 
+    def verify(self, run_id: str) -> tuple[dict[str, Any] | None, str | None]:
+        """(summary, None) for a finished run that can be trusted; (None, why) for one whose files
+        are damaged; (None, None) for a run that never finished."""
+        folder = self.run_dir(run_id)
+        if not (folder / SUMMARY).exists():
+            return None, None
+        data = _read_json(folder / SUMMARY)
+        if not isinstance(data, dict) or data.get("run_id") != run_id:
+            return None, "summary.json is truncated, unreadable or names another run"
+        problem = metrics_problem(folder / METRICS, data)
+        return (None, problem) if problem else (data, None)
+
     def summary(self, run_id: str) -> dict[str, Any] | None:
-        """The run's summary if it finished (a readable summary.json naming this run), else None."""
-        data = _read_json(self.run_dir(run_id) / SUMMARY)
-        return data if isinstance(data, dict) and data.get("run_id") == run_id else None
+        """The run's summary if it finished and its files can be trusted, else None."""
+        return self.verify(run_id)[0]
 
     def is_complete(self, run_id: str) -> bool:
         return self.summary(run_id) is not None
 
-    def begin(self, run_id: str, spec_doc: dict[str, Any]) -> Path:
-        """Start (or restart) an unfinished run: clear what a previous attempt left, write spec.json."""
+    def begin(self, run_id: str, spec_doc: dict[str, Any], resume: bool = False) -> Path:
+        """Start an unfinished run afresh (clearing what an earlier attempt left) or, resuming, keep
+        its metrics and checkpoint; then write spec.json."""
         folder = self.run_dir(run_id)
         folder.mkdir(parents=True, exist_ok=True)
-        for name in (METRICS, FAILED, SUMMARY):
-            (folder / name).unlink(missing_ok=True)
+        stale = [FAILED, SUMMARY] + ([] if resume else [METRICS, CHECKPOINT])
+        for path in [folder / name for name in stale] + list(folder.glob(".*.tmp")):
+            path.unlink(missing_ok=True)
+        if resume and isinstance(previous := _read_json(folder / SPEC), dict):
+            spec_doc = {**previous, "resumed": [*previous.get("resumed", []), spec_doc["provenance"]]}
         atomic_write_json(folder / SPEC, spec_doc)
         return folder
 
     def finish(self, run_id: str, summary: dict[str, Any]) -> None:
-        atomic_write_json(self.run_dir(run_id) / SUMMARY, summary)
+        """Write summary.json (last, marking the run complete), with metrics.csv's checksum."""
+        folder = self.run_dir(run_id)
+        atomic_write_json(folder / SUMMARY, {**summary, "metrics_sha256": file_sha256(folder / METRICS)})
 
     def fail(self, run_id: str, error: str, trace: str) -> None:
         atomic_write_json(self.run_dir(run_id) / FAILED, {"run_id": run_id, "error": error, "traceback": trace})

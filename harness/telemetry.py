@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import time
 from pathlib import Path
 from typing import Any
@@ -18,15 +19,27 @@ LEADING = ("episode", "env_step", "wall_s")
 
 
 class MetricsLog:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, keep_rows: int = 0, elapsed: float = 0.0) -> None:
+        """A fresh log, or (resuming) the first `keep_rows` rows already in `path`, with the clock
+        starting at `elapsed` seconds."""
         self.path = path
         self.rows: list[dict[str, Any]] = []
         self.columns: list[str] = list(LEADING)
-        self.start = time.perf_counter()
+        if keep_rows:
+            with path.open(newline="") as f:
+                reader = csv.DictReader(f)
+                self.columns = list(reader.fieldnames or LEADING)
+                self.rows = list(itertools.islice(reader, keep_rows))
+            if len(self.rows) != keep_rows:
+                raise ValueError(f"{path} has {len(self.rows)} rows, its checkpoint counted {keep_rows}")
+        self.start = time.perf_counter() - elapsed
+
+    def elapsed(self) -> float:
+        return round(time.perf_counter() - self.start, 3)
 
     def log(self, row: dict[str, Any]) -> None:
         row = dict(row)
-        row.setdefault("wall_s", round(time.perf_counter() - self.start, 3))
+        row.setdefault("wall_s", self.elapsed())
         missing = [c for c in ("episode", "env_step") if c not in row]
         if missing:
             raise ValueError(f"a metrics row needs {missing}")

@@ -20,12 +20,26 @@ def test_plugins(monkeypatch: pytest.MonkeyPatch) -> Path:
     return PLUGINS
 
 
-def cli(*args: str, plugins: bool = False, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """Run `rrlbench ARGS` in a fresh process, as a user would."""
+def cli(*args: str, plugins: bool = False, cwd: Path | None = None, private_net: bool = False) -> subprocess.CompletedProcess:
+    """Run `rrlbench ARGS` in a fresh process, as a user would.
+
+    `private_net`: in a network namespace of its own with only loopback up (`unshare -n`), so that a
+    local Ray instance, which binds the host's interface address otherwise, talks over 127.0.0.1 only.
+    """
     env = dict(os.environ)
     if plugins:
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PLUGINS), env.get("PYTHONPATH")]))
-    return subprocess.run([sys.executable, "-m", "harness.cli", *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+    command = [sys.executable, "-m", "harness.cli", *args]
+    if private_net:
+        command = ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *command]
+    return subprocess.run(command, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+
+
+def private_net_available() -> bool:
+    try:
+        return subprocess.run(["unshare", "-n", "ip", "link", "set", "lo", "up"], capture_output=True, timeout=30).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
 
 
 def tree_digest(root: Path) -> dict[str, str]:
@@ -33,3 +47,10 @@ def tree_digest(root: Path) -> dict[str, str]:
     if not root.exists():
         return {}
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+CLOCK = ("wall_s", "metrics_sha256")  # wall-clock columns, and the checksum of a file that holds them
+
+
+def without_clock(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in CLOCK}

@@ -4,7 +4,8 @@ import csv
 import json
 
 import pytest
-from conftest import cli, tree_digest
+
+from conftest import cli, tree_digest, without_clock
 
 
 def summary_of(results, run_id):
@@ -44,8 +45,7 @@ def test_random_is_near_zero_and_deterministic(tmp_path):
     assert a.name == b.name
     sa, sb = (json.loads((f / "summary.json").read_text()) for f in outs)
     assert sa["success_rate"] <= 0.1
-    sa.pop("wall_s"), sb.pop("wall_s")
-    assert sa == sb
+    assert without_clock(sa) == without_clock(sb)
     rows = [list(csv.DictReader((f / "metrics.csv").open())) for f in outs]
     strip = [[{k: v for k, v in r.items() if k != "wall_s"} for r in rs] for rs in rows]
     assert strip[0] == strip[1] and len(strip[0]) == 3

@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 import torch
-from conftest import cli, tree_digest
 
 from algorithms.reactive_bc import BEHAVIOURS, E2E, SCHEDULES, LearnedController, ReactiveNet, head_sizes, label
+from conftest import cli, tree_digest, without_clock
 from harness import registry, runner
 from harness.envs import fetch
 from harness.plugin import eval_seed
@@ -112,7 +112,7 @@ def test_same_spec_and_seed_give_identical_numbers(tmp_path):
     b, fb = run(tmp_path / "b", "bc-sequential-freeze", lr=1e-3)
     assert a.run_id == b.run_id
     assert metrics(fa) == metrics(fb)
-    assert {k: v for k, v in a.summary.items() if k != "wall_s"} == {k: v for k, v in b.summary.items() if k != "wall_s"}
+    assert without_clock(a.summary) == without_clock(b.summary)
 
 
 def test_later_stages_rerun_from_a_stage_checkpoint_match_the_whole_run(tmp_path):
@@ -182,8 +182,11 @@ def test_missing_or_corrupt_checkpoint(finished, tmp_path):
     assert "eval_only needs init_from" in bad_input(finished, "eval_only=true")
 
 
-def test_checkpoint_holds_weights_only(finished):
+def test_checkpoints_hold_plain_values_and_tensors_only(finished):
     _, ckpt = finished
-    data = torch.load(ckpt, weights_only=True)
+    data = torch.load(ckpt, weights_only=True)  # raises on anything but tensors and plain values
     assert data["algorithm"] == "bc-separate-freeze" and data["stages_done"] == ["approach", "manipulate", "retract"]
-    assert json.dumps({k: v for k, v in data.items() if k != "model"})  # plain values besides the tensors
+    # every metrics row but the final evaluation, which comes after the last checkpoint
+    assert data["progress"]["episodes"] == data["episodes"] and data["resume_meta"]["metrics_rows"] == 4
+    stage = torch.load(ckpt.parent / "stage-approach.pt", weights_only=True)
+    assert json.dumps({k: v for k, v in stage.items() if k != "model"})

@@ -14,7 +14,7 @@ def test_resolve_fills_every_default(reg):
     spec, config = resolve(RunSpec("counter", "fetch-pick-place", "sparse"), reg)
     assert spec.episodes == 10 and spec.steps is None
     assert spec.eval_episodes == 5
-    assert spec.config == {"lr": 0.1, "layers": 2, "freeze": False, "tag": "x"}
+    assert spec.config == {"lr": 0.1, "layers": 2, "freeze": False, "tag": "x", "delay": 0.0}
     assert config.lr == 0.1
 
 

@@ -50,7 +50,7 @@ def test_corrupt_or_foreign_summary_is_not_trusted(tmp_path, test_plugins):
 def test_spec_json_has_provenance(tmp_path, test_plugins):
     out = runner.execute(counter_spec(), str(tmp_path))
     doc = json.loads((Store(tmp_path).run_dir(out.run_id) / "spec.json").read_text())
-    assert doc["spec"]["config"] == {"lr": 0.1, "layers": 2, "freeze": False, "tag": "x"}
+    assert doc["spec"]["config"] == {"lr": 0.1, "layers": 2, "freeze": False, "tag": "x", "delay": 0.0}
     prov = doc["provenance"]
     assert prov["torch_threads"] == 1
     assert prov["packages"]["mujoco"] and prov["packages"]["torch"]

@@ -6,6 +6,7 @@ raises for seed 1, to show a sweep continues past a failed run.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,7 @@ class CounterConfig:
     layers: int = 2
     freeze: bool = False
     tag: str = "x"
+    delay: float = 0.0  # seconds of sleep per episode: a run that takes time, without a simulator
 
 
 def count(ctx: RunContext) -> dict:
@@ -30,6 +32,7 @@ def count(ctx: RunContext) -> dict:
     value = 0.0
     for ep in range(1, episodes + 1):
         value += ctx.config.lr * rng.random()
+        time.sleep(ctx.config.delay)
         if ep % every == 0 or ep == episodes:
             ctx.log(episode=ep, env_step=ep * 50, success_rate=min(value, 1.0))
     return {"episodes": episodes, "env_steps": episodes * 50, "success_rate": min(value, 1.0)}

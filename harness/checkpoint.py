@@ -1,0 +1,40 @@
+"""Checkpoint files: written atomically, read back with `weights_only=True`, errors in one sentence.
+
+A checkpoint is a dict of plain values and tensors (state dicts, counters, RNG states), never a
+pickled object, so loading one can never run code.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from harness.errors import InputError
+from harness.store import CHECKPOINT  # noqa: F401  (a run's latest resumable state, in its run folder)
+
+
+def save(path: Path, data: dict[str, Any]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(data, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load(path: str | Path) -> dict[str, Any]:
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise InputError(f"checkpoint {path} does not exist") from None
+    except Exception as exc:  # truncated, corrupted or not a torch file at all
+        raise InputError(f"checkpoint {path} cannot be read as a torch checkpoint ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"checkpoint {path} does not hold a dict of states")
+    return data

@@ -1,0 +1,69 @@
+"""The Ray executor against the local pool, on a local Ray instance confined to loopback."""
+
+import csv
+
+import pytest
+
+from conftest import cli, private_net_available
+
+pytest.importorskip("ray")
+pytestmark = pytest.mark.skipif(not private_net_available(), reason="needs `unshare -n` (root) to keep Ray on loopback")
+
+SWEEP = """name = "ray-vs-local"
+seeds = 2
+[[grid]]
+algorithms = ["expert", "random", "bc-separate-freeze"]
+env = "fetch-pick-place"
+rewards = ["sparse"]
+[[grid]]
+algorithms = ["counter"]
+env = "fetch-pick-place"
+rewards = ["sparse"]
+[profiles.quick]
+episodes = 8
+eval_every = 2
+[profiles.quick.algorithms]
+bc-separate-freeze = { eval_episodes = 2, config = { approach_episodes = 4, manipulate_episodes = 2, retract_episodes = 2 } }
+"""
+CLOCK = {"wall_s", "metrics_sha256"}
+QUICK = "[profiles.quick]\nepisodes = 2\n"
+
+
+def table(path):
+    return [{k: v for k, v in row.items() if k not in CLOCK} for row in csv.DictReader(path.open())]
+
+
+def test_ray_and_local_sweeps_give_the_same_tables(tmp_path):
+    exp = tmp_path / "exp.toml"
+    exp.write_text(SWEEP)
+    local = cli("reproduce", str(exp), "--workers", "2", "--results", str(tmp_path / "local"), plugins=True)
+    assert local.returncode == 0, local.stderr
+    ray = cli(
+        "reproduce", str(exp), "--executor", "ray", "--workers", "2", "--results", str(tmp_path / "ray"), plugins=True, private_net=True
+    )
+    assert ray.returncode == 0, ray.stderr
+    assert "8 ran, 0 already complete, 0 failed" in ray.stdout
+    a, b = (table(tmp_path / d / "tables" / "ray-vs-local" / "runs.csv") for d in ("local", "ray"))
+    assert a == b and len(a) == 8
+    for row in a:
+        ma, mb = (table(tmp_path / d / "runs" / row["run_id"] / "metrics.csv") for d in ("local", "ray"))
+        assert ma == mb
+
+    again = cli("reproduce", str(exp), "--executor", "ray", "--results", str(tmp_path / "ray"), plugins=True, private_net=True)
+    assert again.returncode == 0 and "0 ran, 8 already complete" in again.stdout
+
+
+def test_a_failing_run_under_ray_is_marked_and_the_sweep_goes_on(tmp_path):
+    exp = tmp_path / "flaky.toml"
+    exp.write_text('name = "f"\nseeds = 2\n[[grid]]\nalgorithms = ["flaky"]\nenv = "fetch-pick-place"\nrewards = ["sparse"]\n' + QUICK)
+    out = cli(
+        "reproduce", str(exp), "--executor", "ray", "--workers", "2", "--results", str(tmp_path / "r"), plugins=True, private_net=True
+    )
+    assert out.returncode == 1
+    rows = list(csv.DictReader((tmp_path / "r" / "tables" / "f" / "runs.csv").open()))
+    assert [(r["seed"], r["status"]) for r in rows] == [("0", "complete"), ("1", "failed")]
+
+
+def test_ray_input_errors(tmp_path):
+    out = cli("reproduce", "references", "--address", "127.0.0.1:6379", "--results", str(tmp_path))
+    assert out.returncode == 2 and "--address names a Ray cluster" in out.stderr
