@@ -114,9 +114,14 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def describe(outcome: runner.Outcome, store: Store) -> str:
+def show(outcome: runner.Outcome, store: Store) -> None:
+    """The outcome's notes on stderr, then its one line on stdout."""
     for note in outcome.notes:
         print(f"note: {outcome.run_id}: {note}", file=sys.stderr)
+    print(describe(outcome, store))
+
+
+def describe(outcome: runner.Outcome, store: Store) -> str:
     where = store.run_dir(outcome.run_id)
     if outcome.status == "failed":
         return f"FAILED {outcome.run_id}: {outcome.error} (see {where / 'failed.json'})"
@@ -147,7 +152,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     store = Store(args.results)
     store.check_writable()
     outcome = runner.execute(resolved, str(store.root), args.device)
-    print(describe(outcome, store))
+    show(outcome, store)
     return 1 if outcome.status == "failed" else 0
 
 
@@ -192,7 +197,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"{exp.name} ({profile}): {len(specs)} runs, {args.workers} {args.executor} workers, results in {store.root}", file=sys.stderr)
     outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address)
     for o in outcomes:
-        print(describe(o, store))
+        show(o, store)
     atomic_write_text(tables / "runs.csv", runs_table(outcomes, profile))
     failed = sum(o.status == "failed" for o in outcomes)
     skipped = sum(o.status == "skipped" for o in outcomes)

@@ -10,6 +10,9 @@ writes its run folder, so DIR must be a path every Ray node sees (one machine, o
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import threading
+import time
 import traceback
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -98,12 +101,25 @@ def execute(spec: RunSpec, root: str, device: str = "cpu") -> Outcome:
 # ---------------------------------------------------------------- sweeps
 
 
+def _exit_with_parent(parent: int) -> None:
+    """Pool-worker initializer: end this worker when the sweep's process is gone (SIGTERM, SIGKILL),
+    rather than run on unowned; its unfinished run is resumed or redone by the next sweep."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str) -> Iterator[Outcome]:
     if workers <= 1 or len(todo) <= 1:
         for _, spec in todo:
             yield execute(spec, root, device)
         return
-    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=mp.get_context("spawn")) as pool:
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(execute, spec, root, device): (rid, spec) for rid, spec in todo}
         for fut in as_completed(futures):
             rid, spec = futures[fut]

@@ -171,3 +171,26 @@ def test_unsafe_plugin_names_never_become_folders(tmp_path):
     assert out.returncode == 2 and "failed to load" in out.stderr
     assert not (tmp_path / "r" / "runs").exists() or not any((tmp_path / "r" / "runs").iterdir())
     assert not (tmp_path / "escape").exists()
+
+
+def test_pool_workers_end_with_a_killed_sweep(tmp_path):
+    exp = tmp_path / "slow.toml"
+    exp.write_text(SWEEP.replace("delay = 0.15", "delay = 0.5").replace("episodes = 6", "episodes = 10"))
+    res = tmp_path / "results"
+    proc = popen("reproduce", str(exp), "--workers", "2", "--results", str(res))
+    # Both workers are inside a 5 s run once their spec.json files exist; then only the sweep's own
+    # process is killed, not its group.
+    assert kill_when_parent(proc, lambda: len(list((res / "runs").glob("*/spec.json"))) >= 2 if (res / "runs").exists() else False)
+    time.sleep(8)  # long enough for a surviving worker to finish its run
+    assert finished(res) == {}
+
+
+def kill_when_parent(proc: subprocess.Popen, ready, timeout: float = 120.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not ready():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    return True
