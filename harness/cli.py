@@ -79,6 +79,7 @@ def build_parser() -> Parser:
     p.add_argument("--executor", choices=runner.EXECUTORS, default="local")
     p.add_argument("--address", help="a running Ray cluster (with --executor ray); default: a new local instance")
     p.add_argument("--results", default="results")
+    p.add_argument("--no-run", action="store_true", help="run nothing: write the table of what the store holds")
     return parser
 
 
@@ -125,6 +126,8 @@ def describe(outcome: runner.Outcome, store: Store) -> str:
     where = store.run_dir(outcome.run_id)
     if outcome.status == "failed":
         return f"FAILED {outcome.run_id}: {outcome.error} (see {where / 'failed.json'})"
+    if outcome.status == "pending":
+        return f"PENDING {outcome.run_id}: not run yet, or unfinished"
     figures = " ".join(
         f"{k}={outcome.summary[k]:.3f}" if isinstance(outcome.summary[k], float) else f"{k}={outcome.summary[k]}"
         for k in SUMMARY_FIELDS
@@ -156,27 +159,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1 if outcome.status == "failed" else 0
 
 
+TABLE_FIRST = ("episodes", "env_steps", "success_rate", "episodes_to_100", "progress_mean", "progress_max", "flag_rate")
+TABLE_LAST = ("wall_s", "error")
+TABLE_DROP = ("metrics_sha256",)
+
+
 def runs_table(outcomes: list[runner.Outcome], profile: str) -> str:
-    """One row per run of the sweep: its spec, status and summary figures (or error)."""
+    """One row per run of the sweep: its spec, status, summary figures (headline ones first) or error."""
     rows: list[dict[str, Any]] = []
     for o in outcomes:
-        row = {
-            "run_id": o.run_id,
-            "algorithm": o.spec.algorithm,
-            "env": o.spec.env,
-            "reward": o.spec.reward,
-            "seed": o.spec.seed,
-            "profile": profile,
-        }
-        row["status"] = "failed" if o.status == "failed" else "complete"
-        row.update({k: v for k, v in (o.summary or {}).items() if k not in row and not isinstance(v, (dict, list))})
-        row["error"] = o.error or ""
-        rows.append(row)
-    columns: list[str] = []
-    for row in rows:
-        columns += [k for k in row if k not in columns]
-    columns.remove("error")
-    columns.append("error")
+        row = {"run_id": o.run_id, "algorithm": o.spec.algorithm, "env": o.spec.env, "reward": o.spec.reward, "seed": o.spec.seed}
+        row |= {"profile": profile, "status": {"failed": "failed", "pending": "pending"}.get(o.status, "complete")}
+        figures = {k: v for k, v in (o.summary or {}).items() if k not in row and k not in TABLE_DROP and not isinstance(v, (dict, list))}
+        rows.append(row | figures | {"error": o.error or ""})
+    keys = {k for row in rows for k in row}
+    head = [k for k in rows[0] if k in ("run_id", "algorithm", "env", "reward", "seed", "profile", "status")] if rows else []
+    columns = head + [k for k in TABLE_FIRST if k in keys]
+    columns += sorted(keys - set(columns) - set(TABLE_LAST)) + list(TABLE_LAST)
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
@@ -194,15 +193,21 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     store = Store(args.results)
     tables = store.table_dir(exp.name)
     store.check_writable()
-    print(f"{exp.name} ({profile}): {len(specs)} runs, {args.workers} {args.executor} workers, results in {store.root}", file=sys.stderr)
-    outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address)
+    if args.no_run:
+        outcomes = runner.stored(specs, str(store.root))
+    else:
+        workers = f"{args.workers} {args.executor} workers"
+        print(f"{exp.name} ({profile}): {len(specs)} runs, {workers}, results in {store.root}", file=sys.stderr)
+        outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address)
     for o in outcomes:
         show(o, store)
     atomic_write_text(tables / "runs.csv", runs_table(outcomes, profile))
-    failed = sum(o.status == "failed" for o in outcomes)
-    skipped = sum(o.status == "skipped" for o in outcomes)
-    print(f"{len(outcomes) - failed - skipped} ran, {skipped} already complete, {failed} failed; table: {tables / 'runs.csv'}")
-    return 1 if failed else 0
+    count = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "failed", "pending")}
+    summary = f"{count['done']} ran, {count['skipped']} already complete, {count['failed']} failed"
+    if count["pending"]:
+        summary += f", {count['pending']} pending"
+    print(f"{summary}; table: {tables / 'runs.csv'}")
+    return 1 if count["failed"] else 0
 
 
 COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce}

@@ -40,7 +40,7 @@ EXECUTORS = ("local", "ray")
 class Outcome:
     run_id: str
     spec: RunSpec
-    status: str  # "done", "skipped" (already complete) or "failed"
+    status: str  # "done", "skipped" (already complete), "failed", or "pending" (not run, or unfinished)
     summary: dict[str, Any] | None = None
     error: str | None = None
     notes: tuple[str, ...] = ()  # what the harness noticed: a damaged run redone, a resumed run
@@ -162,6 +162,21 @@ def _ray(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, 
             ray.shutdown()
 
 
+def stored(specs: list[RunSpec], root: str) -> list[Outcome]:
+    """What the store holds for each spec (duplicates once), running nothing: complete runs as
+    "skipped", failed ones with their error, the rest "pending"."""
+    store = Store(root)
+    outcomes = []
+    for rid, spec in {run_id(s): s for s in specs}.items():
+        if (done := store.summary(rid)) is not None:
+            outcomes.append(Outcome(rid, spec, "skipped", done))
+        elif isinstance(failed := store.failure(rid), dict):
+            outcomes.append(Outcome(rid, spec, "failed", error=str(failed.get("error"))))
+        else:
+            outcomes.append(Outcome(rid, spec, "pending"))
+    return outcomes
+
+
 def sweep(
     specs: list[RunSpec],
     root: str,
@@ -173,18 +188,11 @@ def sweep(
 ) -> list[Outcome]:
     """Run every spec (duplicates once), in spec order in the result; keeps going past failures."""
     root = str(Path(root).resolve())  # Ray workers and spawned processes may not share our cwd
-    store = Store(root)
-    unique = list({run_id(s): s for s in specs}.items())
-    outcomes: dict[str, Outcome] = {}
-    todo = []
-    for rid, spec in unique:
-        if (done := store.summary(rid)) is not None:
-            outcomes[rid] = Outcome(rid, spec, "skipped", done)
-        else:
-            todo.append((rid, spec))
+    outcomes = {o.run_id: o for o in stored(specs, root)}
+    todo = [(o.run_id, o.spec) for o in outcomes.values() if o.status != "skipped"]
     runs = _ray(todo, root, workers, device, address) if executor == "ray" else _local(todo, root, workers, device)
     with tqdm(total=len(todo), desc="runs", unit="run", disable=not progress or not todo, leave=False) as bar:
         for outcome in runs:
             outcomes[outcome.run_id] = outcome
             bar.update()
-    return [outcomes[rid] for rid, _ in unique]
+    return list(outcomes.values())

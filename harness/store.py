@@ -132,6 +132,10 @@ class Store:
         folder = self.run_dir(run_id)
         atomic_write_json(folder / SUMMARY, {**summary, "metrics_sha256": file_sha256(folder / METRICS)})
 
+    def failure(self, run_id: str) -> dict[str, Any] | None:
+        """The error record of a run whose last attempt failed, if any."""
+        return _read_json(self.run_dir(run_id) / FAILED)
+
     def fail(self, run_id: str, error: str, trace: str) -> None:
         atomic_write_json(self.run_dir(run_id) / FAILED, {"run_id": run_id, "error": error, "traceback": trace})
 

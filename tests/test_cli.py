@@ -158,3 +158,24 @@ def test_sweep_goes_on_past_a_failing_run(tmp_path):
     assert again.returncode == 1
     assert "0 ran, 2 already complete, 1 failed" in again.stdout
     assert tree_digest(res / "runs" / rows[0]["run_id"]) == finished
+
+
+def test_no_run_tables_what_is_stored_and_runs_nothing(tmp_path):
+    exp = tmp_path / "flaky.toml"
+    exp.write_text(
+        'name = "flaky-sweep"\nseeds = 3\n[[grid]]\nalgorithms = ["flaky"]\nenv = "fetch-pick-place"\nrewards = ["sparse"]\n'
+        "[profiles.quick]\nepisodes = 2\n"
+    )
+    res = tmp_path / "results"
+    empty = cli("reproduce", str(exp), "--no-run", "--results", str(res), plugins=True)
+    assert empty.returncode == 0 and "0 ran, 0 already complete, 0 failed, 3 pending" in empty.stdout
+    assert not any((res / "runs").iterdir())
+    table = res / "tables" / "flaky-sweep" / "runs.csv"
+    assert [r["status"] for r in csv.DictReader(table.open())] == ["pending"] * 3
+
+    assert cli("reproduce", str(exp), "--workers", "1", "--results", str(res), plugins=True).returncode == 1
+    runs = tree_digest(res / "runs")
+    status = cli("reproduce", str(exp), "--no-run", "--results", str(res), plugins=True)
+    assert status.returncode == 1 and "0 ran, 2 already complete, 1 failed" in status.stdout
+    assert [r["status"] for r in csv.DictReader(table.open())] == ["complete", "failed", "complete"]
+    assert tree_digest(res / "runs") == runs
