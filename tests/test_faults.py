@@ -24,14 +24,18 @@ def popen(*args: str) -> subprocess.Popen:
     )
 
 
-def kill_when(proc: subprocess.Popen, ready, timeout: float = 300.0) -> bool:
-    """SIGKILL the process group once `ready()` holds; False if the command ended first."""
+def kill_when(proc: subprocess.Popen, ready, group: bool = True, timeout: float = 300.0) -> bool:
+    """SIGKILL the process group (or the process alone) once `ready()` holds; False if the command
+    ended first."""
     deadline = time.monotonic() + timeout
     while not ready():
         if proc.poll() is not None or time.monotonic() > deadline:
             return False
         time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)
+    if group:
+        os.killpg(proc.pid, signal.SIGKILL)
+    else:
+        proc.kill()
     proc.wait()
     return True
 
@@ -180,17 +184,6 @@ def test_pool_workers_end_with_a_killed_sweep(tmp_path):
     proc = popen("reproduce", str(exp), "--workers", "2", "--results", str(res))
     # Both workers are inside a 5 s run once their spec.json files exist; then only the sweep's own
     # process is killed, not its group.
-    assert kill_when_parent(proc, lambda: len(list((res / "runs").glob("*/spec.json"))) >= 2 if (res / "runs").exists() else False)
+    assert kill_when(proc, lambda: len(list((res / "runs").glob("*/spec.json"))) >= 2 if (res / "runs").exists() else False, group=False)
     time.sleep(8)  # long enough for a surviving worker to finish its run
     assert finished(res) == {}
-
-
-def kill_when_parent(proc: subprocess.Popen, ready, timeout: float = 120.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not ready():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    proc.kill()
-    proc.wait()
-    return True
