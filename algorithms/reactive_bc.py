@@ -114,6 +114,16 @@ def learns(stage: str, phase: Phase) -> bool:
 # ---------------------------------------------------------------- acting
 
 
+def to_action(phase: Phase, out: np.ndarray, e2e: bool) -> np.ndarray:
+    """The env action, clipped: the network's four outputs (e2e), or a motion with the scripted gripper."""
+    if e2e:
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+    action = np.empty(fetch.ACTION_DIM, dtype=np.float32)
+    action[:3] = out
+    action[3] = fetch.GRIPPER[phase]
+    return np.clip(action, -1.0, 1.0, out=action)
+
+
 class LearnedController:
     """Scripted phase switching and gripper; the given learned heads move the gripper in their phases.
 
@@ -134,15 +144,11 @@ class LearnedController:
 
     def action(self, phase: Phase, obs: dict) -> np.ndarray:
         """The action in `phase` (already detected by the caller's tracker)."""
-        if self.e2e or phase in self.heads:
-            with torch.inference_mode():
-                out = self.net(torch.from_numpy(fetch.policy_input(obs)), E2E if self.e2e else self.heads[phase]).numpy()
-        if self.e2e:
-            return np.clip(out, -1.0, 1.0).astype(np.float32)
-        action = np.empty(fetch.ACTION_DIM, dtype=np.float32)
-        action[:3] = out if phase in self.heads else fetch.scripted_motion(phase, obs)
-        action[3] = fetch.GRIPPER[phase]
-        return np.clip(action, -1.0, 1.0, out=action)
+        if not (self.e2e or phase in self.heads):
+            return to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)
+        with torch.inference_mode():
+            out = self.net(torch.from_numpy(fetch.policy_input(obs)), E2E if self.e2e else self.heads[phase]).numpy()
+        return to_action(phase, out, self.e2e)
 
 
 def evaluate(env: Any, net: ReactiveNet, heads: tuple[str, ...], seed: int, episodes: int) -> float:
@@ -177,11 +183,7 @@ def train_episode(
             opt.step()
             loss_sum += loss.item()
             learned += 1
-            act = out.detach().numpy()
-            if stage == E2E:
-                action = np.clip(act, -1.0, 1.0).astype(np.float32)
-            else:
-                action = np.append(np.clip(act, -1.0, 1.0), np.float32(fetch.GRIPPER[phase])).astype(np.float32)
+            action = to_action(phase, out.detach().numpy(), stage == E2E)
         else:
             action = helper.action(phase, obs)
         obs, _, terminated, truncated, _ = env.step(action)
