@@ -1,8 +1,16 @@
+import csv
 import json
 
 from harness import registry, runner
 from harness.spec import RunSpec, resolve, run_id
 from harness.store import Store, atomic_write_json, atomic_write_text
+
+
+def without_wall(text: str) -> list[list[str]]:
+    """metrics.csv rows without the wall-clock column."""
+    rows = list(csv.reader(text.splitlines()))
+    keep = [i for i, name in enumerate(rows[0]) if name != "wall_s"]
+    return [[row[i] for i in keep] for row in rows]
 
 
 def counter_spec(**kw):
@@ -31,7 +39,8 @@ def test_finished_run_is_skipped_and_unfinished_is_rerun(tmp_path, test_plugins)
     (folder / "metrics.csv").write_text("half a fi")
     redo = runner.execute(spec, str(tmp_path))
     assert redo.status == "done"
-    assert (folder / "metrics.csv").read_bytes() == before["metrics.csv"]
+    assert without_wall(redo_csv := (folder / "metrics.csv").read_text()) == without_wall(before["metrics.csv"].decode())
+    assert redo_csv.count("\n") == 2  # header and the one evaluation row: the half-written file is gone
 
 
 def test_corrupt_or_foreign_summary_is_not_trusted(tmp_path, test_plugins):
