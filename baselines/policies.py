@@ -1,7 +1,8 @@
 """Reference policies, registered as plugins: the scripted expert and uniform random actions.
 
 They train for zero steps: their whole budget is played on evaluation seeds, so their success rate
-is the yardstick the learners are read against.
+(Fetch) or progress through the level (Mario, where random is the yardstick every curiosity claim
+is judged against: DESIGN.md section 6) is what the learners are read against.
 """
 
 from __future__ import annotations
@@ -11,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.envs import fetch
+from harness.envs import fetch, mario
 from harness.plugin import Algorithm, RunContext, eval_seed
 
 FETCH = {fetch.FAMILY: ("sparse", "dense")}
+MARIO = {mario.FAMILY: mario.REWARDS}
 
 
 @dataclass(frozen=True)
@@ -47,12 +49,41 @@ def play(ctx: RunContext, controller: fetch.Controller) -> dict:
     return {"episodes": episodes, "env_steps": steps, "success_rate": successes / episodes, "return_mean": total_return / episodes}
 
 
-def _reference(name: str, make: Callable[[RunContext], fetch.Controller], description: str) -> Algorithm:
+def play_mario(ctx: RunContext) -> dict:
+    """Uniformly random buttons (one of the 7 SIMPLE_MOVEMENT actions per agent step) for the budget;
+    each metrics row holds the Mario figures over the episodes so far."""
+    env = mario.make_env(ctx.spec.reward)
+    rng = np.random.default_rng(ctx.spec.seed)
+    unit, budget = ctx.spec.budget
+    every = ctx.spec.eval_every or budget
+    played: list[mario.Episode] = []
+    steps, next_log = 0, every
+    while (used := len(played) if unit == "episodes" else steps) < budget:
+        env.reset(seed=eval_seed(ctx.spec.seed, len(played)))
+        done, n, ret = False, 0, 0.0
+        while not done:
+            _, reward, terminated, truncated, info = env.step(int(rng.integers(mario.N_ACTIONS)))
+            n, ret, done = n + 1, ret + float(reward), terminated or truncated
+        played.append(mario.finished(info, n, ret))
+        steps += n
+        used = len(played) if unit == "episodes" else steps
+        if used >= min(next_log, budget):
+            ctx.log(episode=len(played), env_step=steps, **mario.summarise(played))
+            next_log = (used // every + 1) * every
+    env.close()
+    return {"episodes": len(played), "env_steps": steps, **mario.summarise(played)}
+
+
+def _play(make: Callable[[RunContext], fetch.Controller]) -> Callable[[RunContext], dict]:
+    return lambda ctx: play_mario(ctx) if ctx.spec.env == mario.FAMILY else play(ctx, make(ctx))
+
+
+def _reference(name: str, make: Callable[[RunContext], fetch.Controller], description: str, envs: dict = FETCH) -> Algorithm:
     return Algorithm(
         name=name,
-        envs=FETCH,
+        envs=envs,
         config=NoConfig,
-        train=lambda ctx: play(ctx, make(ctx)),
+        train=_play(make),
         budget_units=("episodes", "steps"),
         default_budget=100,
         default_eval_every=10,
@@ -64,5 +95,6 @@ EXPERT = _reference("expert", lambda ctx: fetch.expert(), "the thesis author's s
 RANDOM = _reference(
     "random",
     lambda ctx: fetch.RandomController(np.random.default_rng(ctx.spec.seed)),
-    "uniform random actions in [-1, 1]",
+    "uniform random actions (Fetch: in [-1, 1]; Mario: one of the 7 button sets)",
+    envs={**FETCH, **MARIO},
 )

@@ -187,6 +187,7 @@ class Profile:
     description: str
     settings: dict[str, Any]
     algorithms: dict[str, dict[str, Any]]
+    seeds: int | None = None  # overrides the experiment's seeds (a CI profile may run fewer)
 
 
 @dataclass(frozen=True)
@@ -204,8 +205,8 @@ class Experiment:
         name = profile or self.default_profile
         if name not in self.profiles:
             raise InputError(f"experiment {self.name} has no profile {name!r}; profiles: {', '.join(self.profiles)}")
-        n_seeds = _positive("--seeds", seeds) if seeds is not None else self.seeds
         prof = self.profiles[name]
+        n_seeds = _positive("--seeds", seeds) if seeds is not None else prof.seeds or self.seeds
         specs = []
         for grid in self.grids:
             for algorithm in grid.algorithms:
@@ -276,11 +277,12 @@ def parse_experiment(text: str, source: str) -> Experiment:
     for pname, p in _table(data["profiles"], f"profiles of {where}").items():
         p = dict(_table(p, f"profile {pname} of {where}"))
         description = p.pop("description", "")
+        n_seeds = _positive(f"seeds in profile {pname} of {where}", p.pop("seeds")) if "seeds" in p else None
         per_algo = {
             a: _run_settings(s, f"profile {pname}.algorithms.{a}")
             for a, s in _table(p.pop("algorithms", {}), f"profile {pname}.algorithms").items()
         }
-        profiles[pname] = Profile(str(description), _run_settings(p, f"profile {pname} of {where}"), per_algo)
+        profiles[pname] = Profile(str(description), _run_settings(p, f"profile {pname} of {where}"), per_algo, n_seeds)
     if not profiles:
         raise InputError(f"{where} defines no profiles")
     default = data.get("default_profile", "quick" if "quick" in profiles else next(iter(profiles)))

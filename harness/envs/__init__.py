@@ -28,5 +28,12 @@ FAMILIES: dict[str, EnvFamily] = {
             "Gymnasium-Robotics FetchPickAndPlace-v4 (sparse) / FetchPickAndPlaceDense-v4 (dense), 50 steps",
             ("success_rate",),
         ),
+        EnvFamily(
+            "mario-1-1",
+            ("dense", "sparse", "none"),
+            "harness.envs.mario",
+            "Super Mario Bros 1-1 on the NES emulator (gymnasium-mariobros), 7 actions, skip 4, 84x84 grey x4, one life",
+            ("progress_mean", "progress_max", "flag_rate"),
+        ),
     )
 }

@@ -1,16 +1,22 @@
 """Test-only plugins, declared through a dist-info entry point as a third-party package would.
 
 `counter` needs no simulator (fast tests of the machinery); `flaky` plays the real expert but
-raises for seed 1, to show a sweep continues past a failed run.
+raises for seed 1, to show a sweep continues past a failed run; `a3c-faulty` is real A3C on Mario
+whose worker `fault_rank` raises or kills itself after `fault_after` agent steps.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import signal
 import time
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 
+from algorithms import a3c
 from baselines.policies import play
 from harness.envs import fetch
 from harness.plugin import Algorithm, RunContext
@@ -54,3 +60,43 @@ COUNTER = Algorithm(
     description="test-only: no simulator",
 )
 FLAKY = Algorithm(name="flaky", envs={"fetch-pick-place": ("sparse", "dense")}, config=CounterConfig, train=flaky, default_budget=3)
+
+
+@dataclass(frozen=True)
+class FaultConfig(a3c.A3CConfig):
+    fault: str = "raise"  # or "kill" (SIGKILL: no traceback, no message)
+    fault_rank: int = 1
+    fault_after: int = 30
+
+
+class Fault(gym.Wrapper):
+    def __init__(self, env: gym.Env, config: FaultConfig) -> None:
+        super().__init__(env)
+        self.config, self.steps = config, 0
+        self.armed = multiprocessing.current_process().name == f"a3c-worker-{config.fault_rank}"
+
+    def step(self, action):
+        self.steps += 1
+        if self.armed and self.steps > self.config.fault_after:
+            if self.config.fault == "kill":
+                os.kill(os.getpid(), signal.SIGKILL)
+            raise RuntimeError("injected emulator fault")
+        return self.env.step(action)
+
+
+@dataclass
+class FaultyProblem(a3c.Problem):
+    def make_env(self):
+        return Fault(super().make_env(), self.config)
+
+
+FAULTY_A3C = Algorithm(
+    name="a3c-faulty",
+    envs={"mario-1-1": ("dense",)},
+    config=FaultConfig,
+    train=lambda ctx: a3c.train_with(ctx, FaultyProblem(ctx.spec.reward, ctx.config)),
+    budget_units=("steps",),
+    default_budget=100_000,
+    default_eval_every=100_000,
+    default_eval_episodes=1,
+)

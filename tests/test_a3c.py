@@ -1,0 +1,156 @@
+"""A3C and A3C+ICM: the shared optimiser, the losses, curiosity, and real runs on the emulator."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from algorithms import a3c, icm
+from harness.envs import mario
+from tests.conftest import CLOCK, cli
+
+SMALL = ["--eval-every", "100", "--eval-episodes", "1", "--set", "n_steps=20", "--set", "stall_steps=40"]
+
+
+def _step_once(model: torch.nn.Module, optimizer: a3c.SharedAdam) -> None:
+    """A child's Hogwild update: its own gradient, the shared optimiser's step."""
+    torch.set_num_threads(1)
+    loss = sum(p.sum() for p in model.parameters())
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+def test_shared_adam_state_is_shared_across_processes():
+    model = torch.nn.Linear(3, 2).share_memory()
+    optimizer = a3c.SharedAdam(model.parameters(), lr=0.1)
+    before = [p.detach().clone() for p in model.parameters()]
+    ctx = mp.get_context("spawn")
+    for _ in range(2):
+        child = ctx.Process(target=_step_once, args=(model, optimizer))
+        child.start()
+        child.join(timeout=120)
+        assert child.exitcode == 0
+    for p, p0 in zip(model.parameters(), before, strict=True):
+        state = optimizer.state[p]
+        assert state["step"].item() == 2.0  # both children's steps counted in the parent's state
+        assert torch.all(state["exp_avg"] != 0) and torch.all(state["exp_avg_sq"] != 0)
+        torch.testing.assert_close(p.detach(), p0 - 0.2)  # two Adam steps of lr on a constant gradient
+
+
+def test_advantages_with_lambda_one_are_n_step_returns_minus_values():
+    rewards, values = torch.tensor([1.0, 0.0, 2.0]), torch.tensor([0.5, 0.4, 0.3])
+    adv = a3c.advantages(rewards, values, bootstrap=1.0, gamma=0.9, lam=1.0)
+    returns = torch.tensor([1 + 0.9 * (0 + 0.9 * (2 + 0.9)), 0 + 0.9 * (2 + 0.9), 2 + 0.9])
+    torch.testing.assert_close(adv, returns - values)
+    one_step = a3c.advantages(rewards, values, bootstrap=1.0, gamma=0.9, lam=0.0)
+    torch.testing.assert_close(one_step, rewards + 0.9 * torch.tensor([0.4, 0.3, 1.0]) - values)
+
+
+def test_intrinsic_reward_falls_on_a_transition_it_has_been_trained_on():
+    env = mario.make_env("none")
+    obs, _ = env.reset(seed=0)
+    nxt, *_ = env.step(1)
+    env.close()
+    s, s2, a = a3c.frames(obs), a3c.frames(nxt), torch.tensor([1])
+    torch.manual_seed(0)
+    curiosity = icm.make(icm.ICMConfig(), "none")
+    opt = torch.optim.Adam(curiosity.module.parameters(), lr=1e-3)
+    first = curiosity.rewards(s, s2, a).item()
+    policy_loss = torch.zeros(())
+    for _ in range(60):  # the inverse model first grows the features, then the forward model catches up
+        loss, stats = curiosity.loss(policy_loss, s, s2, a)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert first > 0 and curiosity.rewards(s, s2, a).item() < 0.2 * first
+    assert stats["loss_inverse"] < math.log(mario.N_ACTIONS)  # it also learned which action it was
+
+
+def test_curiosity_replaces_the_reward_only_under_none():
+    assert icm.make(icm.ICMConfig(), "none").replace_extrinsic()
+    assert not icm.make(icm.ICMConfig(), "sparse").replace_extrinsic()
+
+
+def _run(tmp: Path, algorithm: str, reward: str, *extra: str) -> tuple[dict, list[dict]]:
+    args = ("--env", "mario-1-1", "--reward", reward, "--seed", "0", "--steps", "200", *SMALL, *extra, "--results", str(tmp))
+    r = cli("run", algorithm, *args)
+    assert r.returncode == 0, r.stderr
+    (run,) = (tmp / "runs").iterdir()
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return json.loads((run / "summary.json").read_text()), rows
+
+
+def _finite(rows: list[dict], keys: tuple[str, ...]) -> None:
+    trained = [row for row in rows if row["env_step"] != "0"]
+    assert trained
+    for row in trained:
+        for key in keys:
+            assert math.isfinite(float(row[key])), (key, row)
+
+
+@pytest.fixture(scope="module")
+def a3c_runs(tmp_path_factory) -> list[tuple[dict, list[dict]]]:
+    """The same one-worker spec twice, in two stores."""
+    return [_run(tmp_path_factory.mktemp(f"a3c{i}"), "a3c", "dense", "--set", "workers=1") for i in range(2)]
+
+
+def test_a3c_trains_on_the_emulator_with_finite_losses(a3c_runs):
+    summary, rows = a3c_runs[0]
+    assert summary["env_steps"] == 200 and 0 <= summary["progress_mean"] <= summary["progress_max"] <= 1
+    assert [row["env_step"] for row in rows][0] == "0" and rows[-1]["env_step"] == "200"
+    _finite(rows, ("loss_policy", "loss_value", "entropy", "progress_mean", "return_ext"))
+
+
+def test_one_worker_a3c_is_deterministic(a3c_runs):
+    (s1, rows1), (s2, rows2) = a3c_runs
+    assert {k: v for k, v in s1.items() if k not in CLOCK} == {k: v for k, v in s2.items() if k not in CLOCK}
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in rows1] == [{k: v for k, v in r.items() if k != "wall_s"} for r in rows2]
+
+
+def test_a3c_icm_with_two_workers_and_no_extrinsic_reward(tmp_path):
+    summary, rows = _run(tmp_path, "a3c-icm", "none", "--set", "workers=2")
+    assert summary["env_steps"] >= 200
+    _finite(rows, ("loss_policy", "loss_inverse", "loss_forward", "return_int"))
+    assert all(float(row["return_ext"]) == 0.0 for row in rows)
+    assert float(rows[0]["return_int"]) > 0
+
+
+@pytest.mark.parametrize(("fault", "message"), [("raise", "injected emulator fault"), ("kill", "killed by signal 9")])
+def test_a_dying_worker_fails_the_run_with_its_error(tmp_path, fault, message):
+    r = cli(
+        "run", "a3c-faulty", "--env", "mario-1-1", "--steps", "100000", "--set", f"fault={fault}", "--set", "stall_steps=20",
+        "--set", "fault_after=20", "--results", str(tmp_path), plugins=True,
+    )  # fmt: skip
+    assert r.returncode == 1, r.stderr
+    assert "A3C worker 1" in r.stdout and message in r.stdout and "Traceback" not in r.stdout + r.stderr
+    (run,) = (tmp_path / "runs").iterdir()
+    failed = json.loads((run / "failed.json").read_text())
+    assert message in failed["error"]
+    if fault == "raise":  # the worker's own traceback is kept
+        assert "in step" in failed["traceback"] and "injected emulator fault" in failed["traceback"]
+    assert not (run / "summary.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["a3c", "--reward", "dense", "--set", "workers=0"], "workers must be at least 1"),
+        (["a3c", "--reward", "dense", "--set", "frame_skip=0"], "frame_skip must be at least 1"),
+        (["a3c-icm", "--reward", "dense", "--set", "frame_stack=0"], "frame_stack must be at least 1"),
+        (["a3c", "--reward", "very-sparse"], "very-sparse"),
+        (["a3c", "--reward", "dense", "--episodes", "3"], "steps"),
+    ],
+)
+def test_bad_a3c_input_is_one_sentence_exit_2(tmp_path, args, message):
+    r = cli("run", args[0], "--env", "mario-1-1", *args[1:], "--results", str(tmp_path))
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "runs").exists()

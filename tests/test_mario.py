@@ -1,0 +1,101 @@
+"""The mario-1-1 family on the real NES emulator: preprocessing and what each reward setting pays."""
+
+import numpy as np
+import pytest
+
+from harness.envs import mario
+
+RUN_AND_JUMP = 4  # right + A + B
+RUN = 3  # right + B
+
+
+def scripted(n: int) -> int:
+    """Jump-run for 6 agent steps, run for 2: this clears 1-1's first enemies and pipes (~46%)."""
+    return RUN_AND_JUMP if n % 8 < 6 else RUN
+
+
+def play(reward: str, policy=scripted, limit: int = 2000) -> tuple[list[float], list[dict]]:
+    env = mario.make_env(reward)
+    _, info = env.reset(seed=0)
+    rewards, infos, n, done = [], [info], 0, False
+    while not done and n < limit:
+        _, r, term, trunc, info = env.step(policy(n))
+        rewards.append(float(r))
+        infos.append(info)
+        n, done = n + 1, term or trunc
+    env.close()
+    return rewards, infos
+
+
+@pytest.fixture(scope="module")
+def episodes() -> dict[str, tuple[list[float], list[dict]]]:
+    """The same scripted input under each setting (the emulator is deterministic)."""
+    return {reward: play(reward) for reward in mario.REWARDS}
+
+
+def test_observation_is_stacked_grey_84():
+    env = mario.make_env("dense")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (4, 84, 84) and obs.dtype == np.uint8
+    assert info["x_pos"] == mario.START_X and info["progress"] == 0.0
+    assert mario.screen(env).shape == (240, 256, 3)
+    env.close()
+
+
+def test_same_input_same_trajectory_and_progress_in_every_setting(episodes):
+    x = {reward: [i["x_pos"] for i in infos] for reward, (_, infos) in episodes.items()}
+    assert x["dense"] == x["sparse"] == x["none"]
+    _, infos = episodes["dense"]
+    best = max(i["progress_max"] for i in infos)
+    assert 0.3 < best < 1.0  # the script gets well past the first pipes, not to the flag
+    assert [i["progress_max"] for i in infos] == sorted(i["progress_max"] for i in infos)
+    expected = np.clip((max(i["x_pos"] for i in infos) - 40) / (3266 - 40), 0, 1)
+    assert best == pytest.approx(expected)
+
+
+def test_dense_pays_the_clipped_scaled_emulator_reward(episodes):
+    rewards, infos = episodes["dense"]
+    emulator = np.array([i["emulator_reward"] for i in infos[1:]])
+    np.testing.assert_allclose(rewards, np.clip(emulator, -15, 15) / 15)
+    assert max(rewards) > 0 and min(rewards) >= -1.0
+    assert sum(rewards) > 10  # moving right pays
+
+
+def test_dense_death_is_a_clipped_penalty():
+    rewards, infos = play("dense", policy=lambda n: 1)  # walk right into the first goomba
+    assert infos[-1]["progress_max"] < 0.1
+    assert rewards[-1] == -1.0  # -25 from the emulator, clipped to -15, scaled
+
+
+def test_sparse_pays_one_per_new_tenth_of_the_level(episodes):
+    rewards, infos = episodes["sparse"]
+    assert set(rewards) <= {0.0, 1.0, 2.0}
+    assert sum(rewards) == int(max(i["progress_max"] for i in infos) * 10)
+    for r, before, after in zip(rewards, infos, infos[1:], strict=False):
+        assert r == int(after["progress_max"] * 10) - int(before["progress_max"] * 10)
+
+
+def test_sparse_pays_nothing_for_walking_back_and_forth():
+    rewards, infos = play("sparse", policy=lambda n: 1 if (n // 15) % 2 == 0 else 6, limit=120)
+    assert max(i["progress_max"] for i in infos) < 0.1 and sum(rewards) == 0
+
+
+def test_none_pays_nothing(episodes):
+    rewards, _ = episodes["none"]
+    assert rewards and all(r == 0.0 for r in rewards)
+
+
+def test_a_stalled_episode_is_truncated():
+    env = mario.make_env("none", mario.Preprocess(stall_steps=20))
+    env.reset(seed=0)
+    n, done, trunc = 0, False, False
+    while not done:
+        _, _, term, trunc, _ = env.step(0)  # stand still
+        n, done = n + 1, term or trunc
+    assert trunc and n == 20
+    env.close()
+
+
+def test_unknown_reward_is_refused():
+    with pytest.raises(ValueError, match="no reward setting"):
+        mario.make_env("dens")
