@@ -13,7 +13,7 @@ import nox
 nox.options.sessions = ["tests", "lint", "smoke"]
 nox.options.reuse_venv = "yes"
 PYTHON = "3.11"
-EXPERIMENTS = ("references", "fig12")
+EXPERIMENTS = ("references", "fig11", "fig12")
 
 
 def install(session: nox.Session) -> None:

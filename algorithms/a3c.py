@@ -97,16 +97,17 @@ class ActorCritic(nn.Module):
         self.hidden = hidden
 
     def initial_state(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-        return torch.zeros(batch, self.hidden), torch.zeros(batch, self.hidden)
+        device = self.value.weight.device
+        return torch.zeros(batch, self.hidden, device=device), torch.zeros(batch, self.hidden, device=device)
 
     def forward(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]):
         h, c = self.lstm(self.encoder(obs), state)
         return self.policy(h), self.value(h).squeeze(-1), (h, c)
 
 
-def frames(obs: np.ndarray) -> torch.Tensor:
+def frames(obs: np.ndarray, device: str = "cpu") -> torch.Tensor:
     """A stacked uint8 observation as the network's (1, stack, 84, 84) float input in [0, 1]."""
-    return torch.from_numpy(np.asarray(obs)).unsqueeze(0).float().div_(255.0)
+    return torch.from_numpy(np.asarray(obs)).unsqueeze(0).to(device).float().div_(255.0)
 
 
 # ---------------------------------------------------------------- shared optimiser
@@ -177,6 +178,9 @@ class Problem:
     reward: str
     config: A3CConfig
     bonus: Callable[[], Bonus] | None = None  # module-level or functools.partial: it must pickle
+    # Where workers and the evaluation worker compute; the shared weights and Adam state stay in
+    # CPU shared memory (Hogwild), gradients are copied there.
+    device: str = "cpu"
 
     def make_bonus(self) -> Bonus | None:
         return self.bonus() if self.bonus is not None else None
@@ -190,7 +194,7 @@ class Problem:
 
 def sync_grads(local: nn.Module, shared: nn.Module) -> None:
     for lp, sp in zip(local.parameters(), shared.parameters(), strict=True):
-        sp._grad = lp.grad
+        sp._grad = lp.grad if lp.grad is None or lp.grad.device == sp.device else lp.grad.to(sp.device)
 
 
 def snapshot(model: nn.Module, bonus: Bonus | None) -> bytes:
@@ -234,9 +238,11 @@ def worker(rank: int, seed: int, problem: Problem, shared: Shared, budget: int, 
 
 def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, every: int) -> None:
     config = problem.config
-    env, local = problem.make_env(), problem.make_model()
+    dev = problem.device
+    env, local = problem.make_env(), problem.make_model().to(dev)
     bonus = problem.make_bonus()
     if bonus is not None:
+        bonus.module.to(dev)
         bonus.module.load_state_dict(shared.bonus.module.state_dict())
     obs, _ = env.reset(seed=rank)  # the emulator is deterministic; the policy's sampling is what varies
     state = local.initial_state()
@@ -253,12 +259,12 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         seg_obs, seg_next, logits_l, values_l, actions, rewards = [], [], [], [], [], []
         done = False
         for _ in range(min(config.n_steps, left)):
-            x = frames(obs)
+            x = frames(obs, dev)
             logits, value, state = local(x, state)
             action = int(torch.multinomial(F.softmax(logits, -1), 1).item())
             obs, reward, terminated, truncated, info = env.step(action)
             seg_obs.append(x)
-            seg_next.append(frames(obs))
+            seg_next.append(frames(obs, dev))
             logits_l.append(logits)
             values_l.append(value)
             actions.append(action)
@@ -269,8 +275,8 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
                 break
         steps = len(actions)
         ep_steps += steps
-        acts = torch.tensor(actions)
-        r = torch.tensor(rewards)
+        acts = torch.tensor(actions, device=dev)
+        r = torch.tensor(rewards, device=dev)
         obs_t, next_t = torch.cat(seg_obs), torch.cat(seg_next)
         if bonus is not None:
             r_int = bonus.rewards(obs_t, next_t, acts)
@@ -279,7 +285,7 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         bootstrap = 0.0
         if not done:
             with torch.no_grad():
-                bootstrap = float(local(frames(obs), state)[1])
+                bootstrap = float(local(frames(obs, dev), state)[1])
         values = torch.cat(values_l)
         adv = advantages(r, values.detach(), bootstrap, config.gamma, config.gae_lambda)
         loss, stats = actor_critic_loss(torch.cat(logits_l), values, acts, adv, config)
@@ -316,11 +322,12 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
 def evaluate(problem: Problem, env: Any, state: dict[str, Any], seed: int, episodes: int) -> dict[str, float]:
     """Play `episodes` episodes with actions sampled from the policy (the emulator is
     deterministic, so a greedy policy would play one episode `episodes` times)."""
-    model = problem.make_model()
+    dev = problem.device
+    model = problem.make_model().to(dev)
     model.load_state_dict(state["model"])
     bonus = problem.make_bonus()
     if bonus is not None:
-        bonus.module.load_state_dict(state["bonus"])
+        bonus.module.to(dev).load_state_dict(state["bonus"])
     played, intrinsic = [], []
     with torch.inference_mode():
         for e in range(episodes):
@@ -328,12 +335,12 @@ def evaluate(problem: Problem, env: Any, state: dict[str, Any], seed: int, episo
             obs, _ = env.reset()
             state, steps, ret, r_int, done = model.initial_state(), 0, 0.0, 0.0, False
             while not done:
-                x = frames(obs)
+                x = frames(obs, dev)
                 logits, _, state = model(x, state)
-                action = int(torch.multinomial(F.softmax(logits, -1), 1, generator=gen).item())
+                action = int(torch.multinomial(F.softmax(logits, -1).cpu(), 1, generator=gen).item())
                 obs, reward, terminated, truncated, info = env.step(action)
                 if bonus is not None:
-                    r_int += float(bonus.rewards(x, frames(obs), torch.tensor([action])).sum())
+                    r_int += float(bonus.rewards(x, frames(obs, dev), torch.tensor([action], device=dev)).sum())
                 steps, ret, done = steps + 1, ret + float(reward), terminated or truncated
             played.append(mario.finished(info, steps, ret))
             intrinsic.append(r_int)
@@ -451,7 +458,7 @@ def train_with(ctx: RunContext, problem: Problem) -> dict[str, Any]:
 
 
 def train(ctx: RunContext) -> dict[str, Any]:
-    return train_with(ctx, Problem(ctx.spec.reward, ctx.config))
+    return train_with(ctx, Problem(ctx.spec.reward, ctx.config, device=ctx.device))
 
 
 MARIO = {mario.FAMILY: mario.REWARDS}

@@ -95,7 +95,7 @@ def check_config(config: ICMConfig) -> None:
 
 def train(ctx: RunContext) -> dict[str, Any]:
     bonus = functools.partial(make, ctx.config, ctx.spec.reward)
-    return a3c.train_with(ctx, a3c.Problem(ctx.spec.reward, ctx.config, bonus))
+    return a3c.train_with(ctx, a3c.Problem(ctx.spec.reward, ctx.config, bonus, device=ctx.device))
 
 
 A3C_ICM = Algorithm(

@@ -137,6 +137,15 @@ def describe(outcome: runner.Outcome, store: Store) -> str:
     return f"{verb} {outcome.run_id}: {figures} -> {where}"
 
 
+def check_device(device: str) -> None:
+    """Refuse a CUDA run on a machine without CUDA before anything is stored."""
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise InputError("--device cuda was asked for, but torch finds no CUDA device on this machine")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     reg = registry.load()
     env = reg.env(args.env)
@@ -152,6 +161,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config=parse_sets(args.sets),
     )
     resolved, _ = resolve(spec, reg)
+    check_device(args.device)
     store = Store(args.results)
     store.check_writable()
     outcome = runner.execute(resolved, str(store.root), args.device)

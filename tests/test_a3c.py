@@ -15,6 +15,7 @@ from algorithms import a3c, icm
 from harness.envs import mario
 from tests.conftest import CLOCK, cli
 
+NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 SMALL = ["--eval-every", "100", "--eval-episodes", "1", "--set", "n_steps=20", "--set", "stall_steps=40"]
 
 
@@ -147,6 +148,7 @@ def test_a_dying_worker_fails_the_run_with_its_error(tmp_path, fault, message):
         (["a3c-icm", "--reward", "dense", "--set", "frame_stack=0"], "frame_stack must be at least 1"),
         (["a3c", "--reward", "very-sparse"], "very-sparse"),
         (["a3c", "--reward", "dense", "--episodes", "3"], "steps"),
+        pytest.param(["a3c", "--reward", "dense", "--device", "cuda"], "no CUDA device", marks=NO_CUDA),
     ],
 )
 def test_bad_a3c_input_is_one_sentence_exit_2(tmp_path, args, message):
