@@ -1,0 +1,223 @@
+"""`rrlbench report` on small synthetic stores with known numbers: tables, intervals, claims, figures."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import pytest
+from synth import DATA, fetch_rows, fig11_store, write_run
+
+from conftest import cli, tree_digest
+from harness import registry, report
+from harness.errors import InputError
+from harness.spec import load_experiment, resolve
+
+STAGES = ["approach", "approach", "manipulate", "retract", "retract"]
+# success per seed of each fig12 cell (smoke profile); the percentile bootstrap of 3 values puts
+# 1/27 > 2.5% of the resamples on each extreme, so a 3-seed interval is exactly [min, max].
+FIG12 = {
+    "bc-e2e": [0.5, 0.6, 0.7],
+    "bc-sequential": [0.0, 0.0, 0.0],
+    "bc-sequential-freeze": [0.2, 0.5, 0.8],
+    "bc-separate": [0.1, 0.2, None],  # seed 2 failed
+    "bc-separate-freeze": [1.0, 1.0],  # seed 2 missing
+}
+
+
+def fig12_store(root: Path) -> Path:
+    reg = registry.load()
+    for template in load_experiment("fig12").runs("smoke", seeds=1):
+        for seed, final in enumerate(FIG12[template.algorithm]):
+            spec, _ = resolve(template, reg)
+            spec = type(spec)(**{**spec.to_dict(), "seed": seed})
+            stages = ["e2e"] * 5 if template.algorithm == "bc-e2e" else STAGES
+            rows = fetch_rows([0.0, 0.5, 1.0, 0.3, final or 0.0], stages=stages)
+            status = "failed" if final is None else "complete"
+            write_run(root, spec, rows, {"success_rate": final}, status=status)
+    return root
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_interval_of_known_values_and_the_same_every_time():
+    est = report.mean_ci([0.2, 0.5, 0.8])
+    assert (est.mean, est.low, est.high, est.n) == pytest.approx((0.5, 0.2, 0.8, 3), abs=1e-12)
+    two = report.mean_ci([0.0, 1.0])  # resample means 0, .5, 1 with 1/4, 1/2, 1/4
+    assert (two.low, two.high) == (0.0, 1.0)
+    assert report.mean_ci([0.3, 0.4, 0.9, 0.1]) == report.mean_ci([0.3, 0.4, 0.9, 0.1])
+    one = report.mean_ci([0.4])
+    assert one.mean == 0.4 and math.isnan(one.low) and math.isnan(one.high)
+    diff = report.difference_ci([1.0, 1.0, 1.0], [0.2, 0.5, 0.8])
+    assert (diff.mean, diff.low, diff.high) == pytest.approx((0.5, 0.2, 0.8), abs=1e-12)
+    assert report.iqm([1, 2, 3, 4, 100]) == 3.0
+
+
+def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
+    root = fig12_store(tmp_path / "res")
+    done = cli("report", "fig12", "--results", str(root))
+    assert done.returncode == 0, done.stderr
+    tables = root / "tables" / "fig12"
+    agg = {(r["algorithm"], r["metric"]): r for r in read(tables / "aggregate.csv")}
+    assert list(read(tables / "aggregate.csv")[0]) == list(report.AGGREGATE_COLUMNS)
+    row = agg[("bc-sequential-freeze", "success_rate")]
+    assert (row["n_seeds"], row["mean"], row["ci_low"], row["ci_high"], row["iqm"], row["values"]) == (
+        "3",
+        "0.5",
+        "0.2",
+        "0.8",
+        "0.5",
+        "0.2 0.5 0.8",
+    )
+    sep = agg[("bc-separate", "success_rate")]
+    assert (sep["n_seeds"], sep["mean"], sep["n_failed"], sep["n_missing"]) == ("2", "0.15", "1", "0")
+    assert "s2 failed (RuntimeError: boom)" in sep["not_complete"]
+    frz = agg[("bc-separate-freeze", "success_rate")]
+    assert (frz["n_seeds"], frz["n_missing"], frz["ci_low"], frz["ci_high"]) == ("2", "1", "1", "1")
+    assert "s2 missing" in frz["not_complete"]
+    runs = read(tables / "per_run.csv")
+    assert len(runs) == 15 and list(runs[0])[: len(report.PER_RUN_FIRST)] == list(report.PER_RUN_FIRST)
+    status = {(r["algorithm"], r["seed"]): r["status"] for r in runs}
+    assert status[("bc-separate", "2")] == "failed" and status[("bc-separate-freeze", "2")] == "missing"
+    text = (root / "REPORT.md").read_text()
+    assert "| bc-separate-freeze_fetch-pick-place_sparse_s2_" in text and "missing" in text
+    assert "`" + "0" * 40 + "`" in text and "profile `smoke`" in text and "8 episodes" in text
+    assert "![fig12](figures/fig12/fig12.png)" in text
+    png = root / "figures" / "fig12" / "fig12.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Every thesis claim is judged; at 8 episodes against the thesis's budgets most cannot be decided.
+    claims = {r["claim"]: r for r in read(tables / "claims.csv")}
+    assert claims["fig12-e2e-60"]["verdict"] == "inconclusive at this budget"
+    assert "bc-e2e ran 8 episodes, the claim is about 20000 episodes" in claims["fig12-e2e-60"]["why"]
+    # A report is rebuilt the same: byte-identical tables, the runs untouched.
+    runs_before = tree_digest(root / "runs")
+    before = tree_digest(root / "tables")
+    again = cli("report", "fig12", "--results", str(root))
+    assert again.returncode == 0 and tree_digest(root / "tables") == before and tree_digest(root / "runs") == runs_before
+
+
+CLAIMS = """
+[[claims]]
+id = "{id}"
+experiment = "fig12"
+section = "4.1"
+figure = "Fig. 12"
+text = "test"
+algorithm = "{algorithm}"
+reward = "sparse"
+metric = "success_rate"
+budget = {{ episodes = {budget} }}
+rule = "{rule}"
+thesis = 0.6
+{extra}
+"""
+
+
+def claim(id: str, algorithm: str, rule: str, extra: str, budget: int = 8) -> report.Claim:
+    (c,) = report.parse_claims(CLAIMS.format(id=id, algorithm=algorithm, rule=rule, extra=extra, budget=budget), "test")
+    return c
+
+
+@pytest.mark.parametrize(
+    ("c", "verdict"),
+    [
+        (claim("value-in", "bc-e2e", "value", "tolerance = 0.15"), "reproduced"),  # [0.5, 0.7] inside [0.45, 0.75]
+        (claim("value-out", "bc-sequential", "value", "tolerance = 0.15"), "not reproduced"),  # [0, 0]
+        (claim("value-edge", "bc-sequential-freeze", "value", "tolerance = 0.15"), "inconclusive"),  # [0.2, 0.8]
+        (claim("least", "bc-e2e", "at_least", "threshold = 0.5"), "reproduced"),
+        (claim("least-no", "bc-sequential", "at_least", "threshold = 0.5"), "not reproduced"),
+        (claim("most", "bc-sequential", "at_most", "threshold = 0.1"), "reproduced"),
+        (claim("most-no", "bc-e2e", "at_most", "threshold = 0.1"), "not reproduced"),
+        (claim("gt", "bc-e2e", "greater", 'than = { algorithm = "bc-sequential", reward = "sparse" }\nmargin = 0.4'), "reproduced"),
+        (claim("gt-no", "bc-sequential", "greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "not reproduced"),
+        (claim("gt-?", "bc-sequential-freeze", "greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "inconclusive"),
+        (claim("ng", "bc-sequential", "not_greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "reproduced"),
+        (claim("ng-no", "bc-e2e", "not_greater", 'than = { algorithm = "bc-sequential", reward = "sparse" }'), "not reproduced"),
+        (claim("budget", "bc-e2e", "value", "tolerance = 0.15", budget=20000), "inconclusive at this budget"),
+        (claim("early", "bc-e2e", "at_least", "threshold = 0.5\nearly = true", budget=20000), "reproduced"),
+        (claim("early-no", "bc-sequential", "at_least", "threshold = 0.5\nearly = true", budget=20000), "inconclusive at this budget"),
+        (claim("one-seed", "bc-separate", "value", "tolerance = 0.15\nmin_seeds = 3"), "inconclusive"),  # 2 of 3 complete
+    ],
+    ids=lambda x: x.id if isinstance(x, report.Claim) else x,
+)
+def test_claim_judged_each_way(tmp_path_factory, c, verdict):
+    root = tmp_path_factory.getbasetemp() / "claims-store"
+    if not root.exists():
+        fig12_store(root)
+    er = report.experiment_runs(root, load_experiment("fig12"))
+    assert er.profile == "smoke" and er.matched_by == "run id"
+    assert report.judge(c, er).verdict == verdict
+
+
+def test_claims_file_is_validated():
+    assert {c.experiment for c in report.load_claims()} == {"fig11", "fig12"}
+    with pytest.raises(InputError, match="unknown key 'treshold'"):
+        report.parse_claims(CLAIMS.format(id="x", algorithm="a", rule="at_least", extra="treshold = 1", budget=1), "t")
+    with pytest.raises(InputError, match="rule 'bigger'"):
+        report.parse_claims(CLAIMS.format(id="x", algorithm="a", rule="bigger", extra="", budget=1), "t")
+    with pytest.raises(InputError, match="need 'than'"):
+        report.parse_claims(CLAIMS.format(id="x", algorithm="a", rule="greater", extra="", budget=1), "t")
+
+
+def test_fig11_report_against_random(tmp_path):
+    root = fig11_store(tmp_path / "res")
+    done = cli("report", str(DATA / "fig11.toml"), "--results", str(root))
+    assert done.returncode == 0, done.stderr
+    claims = {r["claim"]: r for r in read(root / "tables" / "fig11" / "claims.csv")}
+    expected = {
+        "fig11-a3c-dense-learns": "reproduced",
+        "fig11-a3c-degrades": "reproduced",
+        "fig11-a3c-sparse-fails": "reproduced",  # [0, 0.04] against random, margin 0.05
+        "fig11-icm-dense-learns": "reproduced",
+        "fig11-icm-sparse-learns": "reproduced",
+        "fig11-icm-beats-a3c-sparse": "reproduced",
+        "fig11-curiosity-30": "not reproduced",  # best progress [0.55, 0.65] against 0.3 +- 0.1
+        "fig11-curiosity-beats-random": "reproduced",
+    }
+    assert {k: v["verdict"] for k, v in claims.items()} == expected
+    agg = {(r["algorithm"], r["reward"], r["metric"]): r for r in read(root / "tables" / "fig11" / "aggregate.csv")}
+    assert agg[("random", "none", "progress_mean")]["mean"] == "0.21"
+    assert agg[("a3c", "dense", "progress_mean")]["budget_unit"] == "steps"
+    text = (root / "REPORT.md").read_text()
+    assert "matched to the experiment by settings" in text and "10000000 steps" in text
+    assert (root / "figures" / "fig11" / "fig11.png").is_file()
+
+
+def test_report_md_keeps_every_experiment(tmp_path):
+    root = fig11_store(tmp_path / "res")
+    fig12_store(root)
+    assert cli("report", str(DATA / "fig11.toml"), "--results", str(root)).returncode == 0
+    assert cli("report", "fig12", "--results", str(root)).returncode == 0
+    text = (root / "REPORT.md").read_text()
+    assert "## fig11" in text and "## fig12" in text
+
+
+@pytest.mark.parametrize("what", ["no runs folder", "empty", "other experiment"])
+def test_nothing_to_report_is_one_sentence(tmp_path, what):
+    root = tmp_path / "res"
+    if what != "no runs folder":
+        (root / "runs").mkdir(parents=True)
+    if what == "other experiment":
+        fig11_store(root)
+    before = tree_digest(root)
+    done = cli("report", "fig12", "--results", str(root))
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
+    assert {"no runs folder": "is not a results folder", "empty": "holds no runs", "other experiment": "no runs of experiment fig12"}[
+        what
+    ] in done.stderr
+    assert tree_digest(root) == before
+
+
+def test_readme_documents_the_table_columns():
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    for name, columns in (
+        ("aggregate.csv", report.AGGREGATE_COLUMNS),
+        ("claims.csv", report.CLAIM_COLUMNS),
+        ("per_run.csv", report.PER_RUN_FIRST + ("...",) + report.PER_RUN_LAST),
+    ):
+        assert f"`{name}`: `{', '.join(columns)}`" in readme
