@@ -190,6 +190,24 @@ class Profile:
 
 
 @dataclass(frozen=True)
+class Tolerances:
+    """How `rrlbench compare` judges a change: experiment-level, not part of any RunSpec or run id.
+
+    Algorithms not listed in `approximate` are single-process and bit-reproducible: any difference
+    in their figures or metrics counts. For the approximate ones a figure moved when it differs by
+    more than `metrics[figure]` (or `default`). `ignore` columns (wall clock) are never compared.
+    """
+
+    approximate: tuple[str, ...] = ()
+    metrics: dict[str, float] = field(default_factory=dict)
+    default: float = 0.0
+    ignore: tuple[str, ...] = ("wall_s", "metrics_sha256")
+
+    def tolerance(self, metric: str) -> float:
+        return self.metrics.get(metric, self.default)
+
+
+@dataclass(frozen=True)
 class Experiment:
     name: str
     description: str
@@ -198,6 +216,11 @@ class Experiment:
     default_profile: str
     profiles: dict[str, Profile]
     source: str
+    tolerances: Tolerances = field(default_factory=Tolerances)
+
+    def cells(self) -> list[tuple[str, str, str]]:
+        """(algorithm, env, reward) of every grid cell, in file order."""
+        return list(dict.fromkeys((a, g.env, r) for g in self.grids for a in g.algorithms for r in g.rewards))
 
     def runs(self, profile: str | None = None, seeds: int | None = None) -> list[RunSpec]:
         """The grid expanded for a profile: algorithms x rewards x seeds, in file order."""
@@ -249,13 +272,38 @@ def _run_settings(data: Any, where: str) -> dict[str, Any]:
     return data
 
 
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+        raise InputError(f"{where} must be a number >= 0, got {value!r}")
+    return float(value)
+
+
+def _tolerances(data: Any, where: str) -> Tolerances:
+    data = _table(data, f"tolerances of {where}")
+    allowed = {"approximate", "metrics", "default", "ignore"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise InputError(f"unknown key {unknown[0]!r} in tolerances of {where}; allowed: {', '.join(sorted(allowed))}")
+    metrics = {
+        k: _number(v, f"tolerance of {k} in {where}") for k, v in _table(data.get("metrics", {}), f"tolerances.metrics of {where}").items()
+    }
+    out = Tolerances(metrics=metrics, default=_number(data.get("default", 0.0), f"tolerances.default of {where}"))
+    for key in ("approximate", "ignore"):
+        if key in data:
+            names = data[key]
+            if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+                raise InputError(f"tolerances.{key} of {where} must be a list of names")
+            out = dataclasses.replace(out, **{key: tuple(names)})
+    return out
+
+
 def parse_experiment(text: str, source: str) -> Experiment:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"experiment file {source} is not valid TOML ({exc})") from None
     where = f"experiment file {source}"
-    allowed = {"name", "description", "grid", "seeds", "default_profile", "profiles"}
+    allowed = {"name", "description", "grid", "seeds", "default_profile", "profiles", "tolerances"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise InputError(f"unknown key {unknown[0]!r} in {where}; allowed: {', '.join(sorted(allowed))}")
@@ -287,7 +335,8 @@ def parse_experiment(text: str, source: str) -> Experiment:
     if default not in profiles:
         raise InputError(f"default_profile {default!r} of {where} is not one of its profiles")
     seeds = _positive(f"seeds in {where}", data.get("seeds", 1))
-    return Experiment(str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source)
+    tolerances = _tolerances(data.get("tolerances", {}), where)
+    return Experiment(str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source, tolerances)
 
 
 def load_experiment(name_or_path: str) -> Experiment:

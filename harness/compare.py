@@ -1,0 +1,219 @@
+"""Compare two results stores run by run: has a change moved a result?
+
+Runs are matched by (algorithm, env, reward, seed, budget), not by run id, so that a changed
+default (a learning rate in a plugin) still meets its old run and shows up as a difference.
+Single-process algorithms must match exactly (wall-clock columns aside); the experiment file's
+`[tolerances]` names the approximate ones and how far their figures may move.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from harness.errors import InputError
+from harness.report import HEADLINE, Run, _fmt, mean_ci, stored_runs, to_csv, to_markdown
+from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
+from harness.store import atomic_write_text
+
+COLUMNS = (
+    "algorithm", "env", "reward", "seed", "budget_unit", "budget", "metric", "baseline", "candidate", "difference",
+    "tolerance", "baseline_ci_low", "baseline_ci_high", "outside_interval", "same_spec", "bit_identical", "verdict", "note",
+)  # fmt: skip
+MOVED = ("moved", "changed")
+ONE_SIDED = ("only in baseline", "only in candidate")
+
+Key = tuple[str, str, str, int, str, Any]
+
+
+def key(run: Run) -> Key:
+    unit, budget = run.budget
+    return (*run.cell, run.spec["seed"], unit, budget)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    rows: list[dict[str, Any]]
+    pairs: int
+
+    def moved(self, strict: bool = False) -> bool:
+        bad = MOVED + (ONE_SIDED if strict else ())
+        return any(r["verdict"] in bad for r in self.rows)
+
+    def tally(self) -> dict[str, int]:
+        out: dict[str, int] = defaultdict(int)
+        for r in self.rows:
+            out[r["verdict"]] += 1
+        return dict(out)
+
+
+def _tolerances_for(cells: set[tuple[str, str, str]], experiment: Experiment | None) -> dict[tuple[str, str, str], Tolerances]:
+    """Each cell's tolerances: the given experiment's, else a built-in experiment's holding the cell, else exact."""
+    if experiment is not None:
+        return {c: experiment.tolerances for c in cells}
+    found: dict[tuple[str, str, str], Tolerances] = {}
+    for name in builtin_experiments():
+        exp = load_experiment(name)
+        for c in exp.cells():
+            found.setdefault(c, exp.tolerances)
+    return {c: found.get(c, Tolerances()) for c in cells}
+
+
+def _metrics_table(run: Run, ignore: tuple[str, ...]) -> pd.DataFrame:
+    frame = pd.read_csv(run.folder / "metrics.csv", dtype=str, keep_default_na=False)  # text: exact comparison
+    return frame.drop(columns=[c for c in ignore if c in frame.columns])
+
+
+def _figures(run: Run, ignore: tuple[str, ...]) -> dict[str, Any]:
+    return {k: v for k, v in run.summary.items() if k not in ignore and k != "run_id"}
+
+
+def _numeric(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _versions(run: Run) -> tuple[Any, Any]:
+    return run.provenance.get("packages"), run.provenance.get("python")
+
+
+def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> list[dict[str, Any]]:
+    """One row per headline figure of a matched pair (and, for exact algorithms, one for metrics.csv)."""
+    exact = base.cell[0] not in tol.approximate
+    same_spec = base.run_id == cand.run_id
+    bf, cf = _figures(base, tol.ignore), _figures(cand, tol.ignore)
+    identical = bf == cf and _metrics_table(base, tol.ignore).equals(_metrics_table(cand, tol.ignore))
+    expect_identical = exact and same_spec and _versions(base) == _versions(cand)
+    note = ""
+    if not same_spec:
+        diffs = sorted(k for k in set(base.spec) | set(cand.spec) if base.spec.get(k) != cand.spec.get(k))
+        conf = base.spec.get("config") or {}, cand.spec.get("config") or {}
+        diffs = [d for d in diffs if d != "config"] + [
+            f"config.{k}" for k in sorted(set(conf[0]) | set(conf[1])) if conf[0].get(k) != conf[1].get(k)
+        ]
+        note = "spec differs: " + ", ".join(f"{d}" for d in diffs)
+    elif _versions(base) != _versions(cand):
+        note = "package versions differ"
+    common = {
+        "algorithm": base.cell[0], "env": base.cell[1], "reward": base.cell[2], "seed": base.spec["seed"],
+        "budget_unit": base.budget[0], "budget": base.budget[1], "same_spec": "yes" if same_spec else "no",
+        "bit_identical": ("yes" if identical else "no") if expect_identical else "", "note": note,
+    }  # fmt: skip
+    metrics = [m for m in HEADLINE.get(base.cell[1], ()) if m in bf or m in cf] or sorted(
+        k for k in set(bf) | set(cf) if _numeric(bf.get(k, cf.get(k)))
+    )
+    rows = []
+    for m in metrics:
+        b, c = bf.get(m), cf.get(m)
+        row = {**common, "metric": m, "baseline": b, "candidate": c}
+        if not (_numeric(b) and _numeric(c)):
+            row["verdict"] = "same" if b == c else ("changed" if exact else "moved")
+            rows.append(row)
+            continue
+        diff = float(c) - float(b)
+        est = mean_ci([float(r.summary[m]) for r in base_cell if _numeric(r.summary.get(m))])
+        outside = "" if math.isnan(est.low) else ("yes" if not est.low <= float(c) <= est.high else "no")
+        limit = 0.0 if exact else tol.tolerance(m)
+        if diff == 0:
+            verdict = "same"
+        elif exact:
+            verdict = "changed"
+        else:
+            verdict = "moved" if abs(diff) > limit else "within tolerance"
+        rows.append(
+            row
+            | {
+                "difference": diff,
+                "tolerance": limit,
+                "baseline_ci_low": est.low,
+                "baseline_ci_high": est.high,
+                "outside_interval": outside,
+                "verdict": verdict,
+            }
+        )
+    if exact:
+        rows.append({**common, "metric": "all figures and metrics.csv", "verdict": "same" if identical else "changed"})
+    return rows
+
+
+def _one_sided(run: Run, side: str) -> dict[str, Any]:
+    return {
+        "algorithm": run.cell[0], "env": run.cell[1], "reward": run.cell[2], "seed": run.spec["seed"], "budget_unit": run.budget[0],
+        "budget": run.budget[1], "verdict": f"only in {side}", "note": f"{run.run_id} ({run.status})",
+    }  # fmt: skip
+
+
+def compare(baseline: Path, candidate: Path, experiment: Experiment | None = None) -> Comparison:
+    """Every run of either store (within the experiment's grid, if given), matched and judged."""
+    sides = {}
+    for name, root in (("baseline", baseline), ("candidate", candidate)):
+        if not (root / "runs").is_dir():
+            raise InputError(f"{name} {root} is not a results folder (it has no runs/ folder)")
+        runs = stored_runs(root)
+        if experiment is not None:
+            cells = set(experiment.cells())
+            runs = [r for r in runs if r.cell in cells]
+        sides[name] = runs
+    index = {name: defaultdict(list) for name in sides}
+    for name, runs in sides.items():
+        for r in runs:
+            index[name][key(r)].append(r)
+    tolerances = _tolerances_for({r.cell for runs in sides.values() for r in runs}, experiment)
+    rows, pairs = [], 0
+    for k in sorted(set(index["baseline"]) | set(index["candidate"]), key=str):
+        b_runs, c_runs = list(index["baseline"].get(k, [])), list(index["candidate"].get(k, []))
+        # Same key, several specs (e.g. one config changed on purpose): pair equal run ids first.
+        matched = [(b, c) for b in b_runs for c in c_runs if b.run_id == c.run_id]
+        for b, c in matched:
+            b_runs.remove(b)
+            c_runs.remove(c)
+        while len(b_runs) == 1 and len(c_runs) == 1:
+            matched.append((b_runs.pop(), c_runs.pop()))
+        for b, c in matched:
+            if b.status != "complete" or c.status != "complete":
+                rows.append(
+                    {**_one_sided(b, "baseline"), "verdict": "not comparable", "note": f"baseline {b.status}, candidate {c.status}"}
+                )
+                continue
+            pairs += 1
+            cell = [r for r in sides["baseline"] if r.cell == b.cell and r.budget == b.budget and r.status == "complete"]
+            rows += _pair_rows(b, c, tolerances[b.cell], cell)
+        rows += [_one_sided(r, "baseline") for r in b_runs] + [_one_sided(r, "candidate") for r in c_runs]
+    if not pairs:
+        scope = f" of experiment {experiment.name}" if experiment else ""
+        counts = f"baseline {len(sides['baseline'])}, candidate {len(sides['candidate'])} runs{scope}"
+        raise InputError(f"the two stores have no complete runs in common (same algorithm, env, reward, seed and budget; {counts})")
+    return Comparison(rows, pairs)
+
+
+def terminal_table(rows: list[dict[str, Any]]) -> str:
+    """An aligned plain-text table of the rows that matter on a terminal."""
+    cols = (
+        "algorithm",
+        "reward",
+        "seed",
+        "budget",
+        "metric",
+        "baseline",
+        "candidate",
+        "difference",
+        "outside_interval",
+        "bit_identical",
+        "verdict",
+        "note",
+    )
+    heads = {"outside_interval": "outside_ci", "bit_identical": "bit_id"}
+    cells = [[heads.get(c, c) for c in cols]] + [[_fmt(r.get(c)) for c in cols] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]
+    return "\n".join("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)).rstrip() for row in cells)
+
+
+def write_tables(result: Comparison, folder: Path, name: str) -> list[Path]:
+    paths = [folder / f"{name}.csv", folder / f"{name}.md"]
+    atomic_write_text(paths[0], to_csv(result.rows, COLUMNS))
+    atomic_write_text(paths[1], to_markdown(result.rows, COLUMNS))
+    return paths

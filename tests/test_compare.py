@@ -1,0 +1,142 @@
+"""`rrlbench compare` on synthetic stores with known differences, the tolerance schema, and `regress`."""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from synth import DATA, FIG11, fig11_store
+
+from conftest import cli
+from harness.errors import InputError
+from harness.spec import load_experiment, parse_experiment
+
+REPO = Path(__file__).parent.parent
+CANDIDATE = {
+    **FIG11,
+    ("a3c", "dense"): [0.53, 0.6, 0.7, 0.65],  # s0 +0.03: within the 0.05 tolerance; s3 only in the candidate
+    ("a3c", "sparse"): [0.2, 0.42, 0.24],  # s1 +0.2: moved
+    ("random", "none"): [0.2, 0.21, 0.23],  # s2 differs: random is exact, so changed
+    ("a3c-icm", "none"): [0.45, 0.5, None],  # s2 only in the baseline
+}
+
+
+def rows_of(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cmp")
+    return fig11_store(root / "base"), fig11_store(root / "cand", CANDIDATE)
+
+
+def test_known_differences_give_exactly_the_expected_verdicts(stores, tmp_path):
+    base, cand = stores
+    done = cli("compare", str(base), str(cand), str(DATA / "fig11.toml"), "--out", str(tmp_path))
+    assert done.returncode == 1, done.stderr
+    assert "MOVED" in done.stdout.splitlines()[-1]
+    rows = rows_of(tmp_path / "fig11.csv")
+    verdicts = {(r["algorithm"], r["reward"], r["seed"], r["metric"]): r["verdict"] for r in rows if r["verdict"] != "same"}
+    assert verdicts == {
+        ("a3c", "dense", "0", "progress_mean"): "within tolerance",
+        ("a3c", "dense", "0", "progress_max"): "within tolerance",
+        ("a3c", "dense", "3", ""): "only in candidate",
+        ("a3c", "sparse", "1", "progress_mean"): "moved",
+        ("a3c", "sparse", "1", "progress_max"): "moved",
+        ("random", "none", "2", "progress_mean"): "changed",
+        ("random", "none", "2", "progress_max"): "changed",
+        ("random", "none", "2", "all figures and metrics.csv"): "changed",
+        ("a3c-icm", "none", "2", ""): "only in baseline",
+    }
+    by = {(r["algorithm"], r["reward"], r["seed"], r["metric"]): r for r in rows}
+    moved = by[("a3c", "sparse", "1", "progress_mean")]
+    assert (moved["baseline"], moved["candidate"], moved["difference"], moved["tolerance"]) == ("0.22", "0.42", "0.2", "0.05")
+    assert (moved["baseline_ci_low"], moved["baseline_ci_high"], moved["outside_interval"]) == ("0.2", "0.24", "yes")
+    assert by[("a3c", "dense", "0", "progress_mean")]["outside_interval"] == "no"
+    ident = {(r["algorithm"], r["seed"]): r["bit_identical"] for r in rows if r["metric"] == "all figures and metrics.csv"}
+    assert ident[("random", "0")] == "yes" and ident[("random", "2")] == "no"
+    assert by[("a3c", "dense", "1", "progress_mean")]["bit_identical"] == ""  # multi-process: not expected
+    assert list(rows[0]) == [
+        "algorithm", "env", "reward", "seed", "budget_unit", "budget", "metric", "baseline", "candidate", "difference", "tolerance",
+        "baseline_ci_low", "baseline_ci_high", "outside_interval", "same_spec", "bit_identical", "verdict", "note",
+    ]  # fmt: skip
+    assert (tmp_path / "fig11.md").read_text().startswith("| algorithm | env |")
+
+
+def test_within_tolerance_and_one_sided_runs_exit_0_unless_strict(stores, tmp_path):
+    base, _ = stores
+    cand = fig11_store(tmp_path / "cand", {**FIG11, ("a3c", "dense"): [0.53, 0.6, 0.7, 0.65]})
+    args = ["compare", str(base), str(cand), str(DATA / "fig11.toml"), "--out", str(tmp_path / "t")]
+    assert cli(*args).returncode == 0
+    assert cli(*args, "--strict").returncode == 1
+    same = cli("compare", str(base), str(base), str(DATA / "fig11.toml"), "--out", str(tmp_path / "t"), "--strict")
+    assert same.returncode == 0 and "18 runs compared" in same.stdout
+
+
+def test_bad_input_is_one_sentence(stores, tmp_path):
+    base, _ = stores
+    (tmp_path / "empty" / "runs").mkdir(parents=True)
+    for other, message in ((tmp_path / "nowhere", "is not a results folder"), (tmp_path / "empty", "no complete runs in common")):
+        done = cli("compare", str(base), str(other), "--out", str(tmp_path / "t"))
+        assert done.returncode == 2 and message in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    done = cli("compare", str(base), str(base), "fig12", "--out", str(tmp_path / "t"))
+    assert done.returncode == 2 and "no complete runs in common" in done.stderr
+
+
+def test_tolerances_are_read_from_the_experiment_file():
+    tol = load_experiment(str(DATA / "fig11.toml")).tolerances
+    assert tol.approximate == ("a3c", "a3c-icm") and tol.tolerance("progress_mean") == 0.05 and tol.tolerance("other") == 0.0
+    assert load_experiment("fig12").tolerances.approximate == () and "wall_s" in load_experiment("fig12").tolerances.ignore
+    text = (DATA / "fig11.toml").read_text()
+    with pytest.raises(InputError, match="unknown key 'tolerence'"):
+        parse_experiment(text.replace("default = 0.0", "tolerence = 0.0"), "t")
+    with pytest.raises(InputError, match="must be a number >= 0"):
+        parse_experiment(text.replace("progress_mean = 0.05", "progress_mean = -1"), "t")
+
+
+TINY = """
+name = "tiny"
+seeds = 1
+[[grid]]
+algorithms = ["bc-e2e"]
+env = "fetch-pick-place"
+rewards = ["sparse"]
+[profiles.smoke]
+episodes = 4
+eval_every = 2
+eval_episodes = 2
+"""
+
+
+def regress(*args: str, pythonpath: Path | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(str(p) for p in (pythonpath, REPO, env.get("PYTHONPATH")) if p)
+    # Run outside the repository: `python -m` puts the working folder first on the path.
+    cwd = Path(args[args.index("--golden") + 1]).parent
+    return subprocess.run([sys.executable, "-m", "harness.regress", *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+
+
+def test_regress_fails_when_a_bc_plugin_learning_rate_changes(tmp_path):
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    golden = tmp_path / "golden"
+    assert regress("--golden", str(golden), "--experiments", str(exp), "--regenerate", "--workers", "1").returncode == 0
+    same = regress("--golden", str(golden), "--experiments", str(exp), "--workers", "1")
+    assert same.returncode == 0, same.stdout + same.stderr
+    # The same plugin with another default learning rate, shadowing the real one on the path.
+    changed = tmp_path / "changed"
+    shutil.copytree(REPO / "algorithms", changed / "algorithms", ignore=shutil.ignore_patterns("__pycache__"))
+    source = changed / "algorithms" / "reactive_bc.py"
+    text = source.read_text()
+    assert "    lr: float = 1e-4\n" in text
+    source.write_text(text.replace("    lr: float = 1e-4\n", "    lr: float = 1e-3\n"))
+    moved = regress("--golden", str(golden), "--experiments", str(exp), "--workers", "1", pythonpath=changed)
+    assert moved.returncode == 1, moved.stdout + moved.stderr
+    assert "changed" in moved.stdout and "spec differs: config.lr" in moved.stdout and "regress: tiny: MOVED" in moved.stderr
