@@ -1,4 +1,4 @@
-"""Sessions for CI and users: tests, lint, smoke, bench, reproduce-<experiment>.
+"""Sessions for CI and users: tests, lint, smoke, regress, golden, bench, report, reproduce-<experiment>.
 
 Every session installs from constraints.txt, the exact versions tested (torch 2.13.0 CPU build).
 """
@@ -53,6 +53,27 @@ def bench(session: nox.Session) -> None:
         "pytest", "-m", "bench", "tests/bench", "--benchmark-enable", "--benchmark-json", ".bench/benchmarks.json",
         env={"RRLBENCH_RATIOS_JSON": ".bench/ratios.json"},
     )  # fmt: skip
+
+
+@nox.session(python=PYTHON)
+def report(session: nox.Session) -> None:
+    """Rebuild every stored experiment's tables, figures and REPORT.md in ./results (or `-- --results DIR`)."""
+    install(session)
+    session.run("rrlbench", "report", *session.posargs)
+
+
+@nox.session(python=PYTHON)
+def regress(session: nox.Session) -> None:
+    """Rerun the smoke profiles into a fresh store and compare with results/golden (fails on any move)."""
+    install(session)
+    session.run("python", "-m", "harness.regress", *session.posargs)
+
+
+@nox.session(python=PYTHON)
+def golden(session: nox.Session) -> None:
+    """Regenerate results/golden from the smoke profiles; review its diff like code."""
+    install(session)
+    session.run("python", "-m", "harness.regress", "--regenerate", *session.posargs)
 
 
 for _experiment in EXPERIMENTS:

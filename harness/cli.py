@@ -12,6 +12,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from harness import registry, runner
@@ -80,6 +81,19 @@ def build_parser() -> Parser:
     p.add_argument("--address", help="a running Ray cluster (with --executor ray); default: a new local instance")
     p.add_argument("--results", default="results")
     p.add_argument("--no-run", action="store_true", help="run nothing: write the table of what the store holds")
+    p.add_argument("--no-report", action="store_true", help="do not rebuild the experiment's report afterwards")
+
+    p = sub.add_parser("report", help="tables, figures and the thesis comparison from the stored runs")
+    p.add_argument("experiment", nargs="?", help="a built-in experiment name or a path to an experiment .toml (default: every one stored)")
+    p.add_argument("--profile", help="the profile whose runs to report (default: the one with most runs stored)")
+    p.add_argument("--results", default="results")
+
+    p = sub.add_parser("compare", help="compare two results stores run by run; exit 1 if a result moved")
+    p.add_argument("baseline", help="the results folder to compare against")
+    p.add_argument("candidate", help="the results folder compared")
+    p.add_argument("experiment", nargs="?", help="only this experiment's grid, judged with its [tolerances]")
+    p.add_argument("--strict", action="store_true", help="a run on one side only also counts as moved")
+    p.add_argument("--out", help="folder for the CSV/Markdown tables (default: CANDIDATE/tables/compare)")
     return parser
 
 
@@ -207,10 +221,53 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if count["pending"]:
         summary += f", {count['pending']} pending"
     print(f"{summary}; table: {tables / 'runs.csv'}")
+    if not args.no_report:
+        from harness import report
+
+        try:
+            verdicts = report.report_experiment(store.root, exp, profile)
+        except InputError as exc:  # nothing of the experiment stored yet: the sweep's outcome stands
+            print(f"note: no report: {exc}", file=sys.stderr)
+        else:
+            show_report(exp.name, verdicts, store)
     return 1 if count["failed"] else 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce}
+def show_report(name: str, verdicts: list[Any], store: Store) -> None:
+    for v in verdicts:
+        print(f"  {v.claim.id:<36} {v.verdict:<28} {v.why}")
+    print(f"report: {store.root / 'REPORT.md'} (tables in {store.table_dir(name)}, figures in {store.root / 'figures' / name})")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from harness import report
+
+    store = Store(args.results)
+    experiments = [load_experiment(args.experiment)] if args.experiment else report.experiments_in(store.root)
+    for exp in experiments:
+        verdicts = report.report_experiment(store.root, exp, args.profile)
+        print(f"{exp.name}:")
+        show_report(exp.name, verdicts, store)
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from harness import compare
+
+    exp = load_experiment(args.experiment) if args.experiment else None
+    result = compare.compare(Path(args.baseline), Path(args.candidate), exp)
+    out = Path(args.out) if args.out else Path(args.candidate) / "tables" / "compare"
+    paths = compare.write_tables(result, out, exp.name if exp else "all")
+    print(compare.terminal_table(result.rows))
+    tally = ", ".join(f"{n} {v}" for v, n in sorted(result.tally().items()))
+    moved = result.moved(args.strict)
+    print(
+        f"{result.pairs} runs compared ({tally}): {'MOVED' if moved else 'nothing moved beyond tolerance'}; tables: {paths[0]}, {paths[1]}"
+    )
+    return 1 if moved else 0
+
+
+COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce, "report": cmd_report, "compare": cmd_compare}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
