@@ -8,6 +8,8 @@ Single-process algorithms must match exactly (wall-clock columns aside); the exp
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from collections import defaultdict
 from dataclasses import dataclass
@@ -81,9 +83,17 @@ def _versions(run: Run) -> tuple[Any, Any]:
     return run.provenance.get("packages"), run.provenance.get("python")
 
 
+def _cpu(run: Run) -> Any:
+    return run.provenance.get("cpu")
+
+
 def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> list[dict[str, Any]]:
     """One row per headline figure of a matched pair (and, for exact algorithms, one for metrics.csv)."""
     exact = base.cell[0] not in tol.approximate
+    other_cpu = exact and _cpu(base) != _cpu(cand)
+    if other_cpu:  # bit-identity cannot be expected: judge with the experiment's other_cpu tolerance
+        exact = False
+        tol = dataclasses.replace(tol, metrics={}, default=tol.other_cpu)
     same_spec = base.run_id == cand.run_id
     bf, cf = _figures(base, tol.ignore), _figures(cand, tol.ignore)
     identical = bf == cf and _metrics_table(base, tol.ignore).equals(_metrics_table(cand, tol.ignore))
@@ -98,6 +108,8 @@ def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> l
         note = "spec differs: " + ", ".join(f"{d}" for d in diffs)
     elif _versions(base) != _versions(cand):
         note = "package versions differ"
+    elif other_cpu:
+        note = f"made on another CPU ({_cpu(base)} against {_cpu(cand)}): compared within tolerances.other_cpu"
     common = {
         "algorithm": base.cell[0], "env": base.cell[1], "reward": base.cell[2], "seed": base.spec["seed"],
         "budget_unit": base.budget[0], "budget": base.budget[1], "same_spec": "yes" if same_spec else "no",

@@ -18,7 +18,7 @@ from harness import cli
 from harness.spec import load_experiment
 
 GOLDEN = Path("results/golden")
-EXPERIMENTS = ("references", "fig12")  # add "fig11" once it exists: its a3c rows are judged with tolerances
+EXPERIMENTS = ("references", "fig11", "fig12")  # fig11's a3c rows are judged with tolerances
 
 
 def reproduce(experiment: str, root: Path, workers: int) -> int:

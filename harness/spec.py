@@ -203,6 +203,10 @@ class Tolerances:
     metrics: dict[str, float] = field(default_factory=dict)
     default: float = 0.0
     ignore: tuple[str, ...] = ("wall_s", "metrics_sha256")
+    # Bit-identity holds on one kind of CPU: torch's and MKL's kernels take other code paths on
+    # another (AVX2 against AVX-512). Runs of an exact algorithm made on different CPUs are judged
+    # with this tolerance on every figure instead, and the comparison says so.
+    other_cpu: float = 0.0
 
     def tolerance(self, metric: str) -> float:
         return self.metrics.get(metric, self.default)
@@ -281,14 +285,18 @@ def _number(value: Any, where: str) -> float:
 
 def _tolerances(data: Any, where: str) -> Tolerances:
     data = _table(data, f"tolerances of {where}")
-    allowed = {"approximate", "metrics", "default", "ignore"}
+    allowed = {"approximate", "metrics", "default", "ignore", "other_cpu"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise InputError(f"unknown key {unknown[0]!r} in tolerances of {where}; allowed: {', '.join(sorted(allowed))}")
     metrics = {
         k: _number(v, f"tolerance of {k} in {where}") for k, v in _table(data.get("metrics", {}), f"tolerances.metrics of {where}").items()
     }
-    out = Tolerances(metrics=metrics, default=_number(data.get("default", 0.0), f"tolerances.default of {where}"))
+    out = Tolerances(
+        metrics=metrics,
+        default=_number(data.get("default", 0.0), f"tolerances.default of {where}"),
+        other_cpu=_number(data.get("other_cpu", 0.0), f"tolerances.other_cpu of {where}"),
+    )
     for key in ("approximate", "ignore"):
         if key in data:
             names = data[key]

@@ -7,7 +7,8 @@ import io
 from pathlib import Path
 from typing import Any
 
-from harness.spec import RunSpec, load_experiment, run_id
+from harness import registry
+from harness.spec import RunSpec, load_experiment, resolve, run_id
 from harness.store import Store, atomic_write_json, atomic_write_text
 
 DATA = Path(__file__).parent / "data"
@@ -89,11 +90,13 @@ FIG11 = {
 def fig11_store(root: Path, values: dict | None = None) -> Path:
     """A fig11 store after the contract main's fig11 will write; `values`: final progress per seed of each cell."""
     exp = load_experiment(str(DATA / "fig11.toml"))
+    reg = registry.load()
     for template in exp.runs():
         for seed, final in enumerate((values or FIG11)[(template.algorithm, template.reward)]):
             if final is None:
                 continue
             spec = type(template)(**{**template.to_dict(), "seed": seed})
+            spec = resolve(spec, reg)[0]  # as the runner stores it (every default filled in)
             rows = mario_rows([0.1, (0.1 + final) / 2, final], every=5_000_000)
             figures = {"progress_mean": final, "progress_max": min(1.0, final + 0.1), "flag_rate": 0.0}
             write_run(root, spec, rows, figures)

@@ -183,7 +183,7 @@ def test_fig11_report_against_random(tmp_path):
     assert agg[("random", "none", "progress_mean")]["mean"] == "0.21"
     assert agg[("a3c", "dense", "progress_mean")]["budget_unit"] == "steps"
     text = (root / "REPORT.md").read_text()
-    assert "matched to the experiment by settings" in text and "10000000 steps" in text
+    assert "matched to the experiment by run id" in text and "10000000 steps" in text
     assert (root / "figures" / "fig11" / "fig11.png").is_file()
 
 
