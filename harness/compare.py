@@ -9,7 +9,6 @@ Single-process algorithms must match exactly (wall-clock columns aside); the exp
 from __future__ import annotations
 
 import dataclasses
-
 import math
 from collections import defaultdict
 from dataclasses import dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import subprocess
@@ -140,3 +141,19 @@ def test_regress_fails_when_a_bc_plugin_learning_rate_changes(tmp_path):
     moved = regress("--golden", str(golden), "--experiments", str(exp), "--workers", "1", pythonpath=changed)
     assert moved.returncode == 1, moved.stdout + moved.stderr
     assert "changed" in moved.stdout and "spec differs: config.lr" in moved.stdout and "regress: tiny: MOVED" in moved.stderr
+
+
+def test_exact_runs_from_another_cpu_are_judged_with_the_other_cpu_tolerance(stores, tmp_path):
+    """random s2 differs by 0.02: `changed` on one CPU, `within tolerance` (0.05) when made on another."""
+    base, _ = stores
+    cand = fig11_store(tmp_path / "cand", CANDIDATE)
+    for spec_file in (cand / "runs").glob("random_*/spec.json"):
+        doc = json.loads(spec_file.read_text())
+        doc["provenance"]["cpu"] = "Some Other CPU (AVX2)"
+        spec_file.write_text(json.dumps(doc))
+    cli("compare", str(base), str(cand), str(DATA / "fig11.toml"), "--out", str(tmp_path))
+    rows = {(r["algorithm"], r["seed"], r["metric"]): r for r in rows_of(tmp_path / "fig11.csv") if r["algorithm"] == "random"}
+    moved = rows[("random", "2", "progress_mean")]
+    assert moved["verdict"] == "within tolerance" and moved["tolerance"] == "0.05" and moved["bit_identical"] == ""
+    assert "another CPU" in moved["note"] and ("random", "2", "all figures and metrics.csv") not in rows
+    assert rows[("random", "0", "progress_mean")]["verdict"] == "same"
