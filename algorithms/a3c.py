@@ -17,6 +17,7 @@ curiosity module (algorithms/icm.py) and the temporal cortex: a plugin supplies 
 from __future__ import annotations
 
 import io
+import os
 import queue
 import traceback
 from collections.abc import Callable, Iterator
@@ -31,6 +32,7 @@ from torch.nn import functional as F
 
 from harness.envs import mario
 from harness.errors import InputError
+from harness.lifetime import exit_with_parent
 from harness.plugin import Algorithm, RunContext, eval_seed
 
 POLL_S = 0.25  # how often the evaluation worker looks at the training workers' health
@@ -224,8 +226,10 @@ class Shared:
     messages: Any  # mp.Queue to the evaluation worker
 
 
-def worker(rank: int, seed: int, problem: Problem, shared: Shared, budget: int, every: int) -> None:
-    """One Hogwild training worker; reports episodes, losses, snapshots and errors on the queue."""
+def worker(rank: int, seed: int, problem: Problem, shared: Shared, budget: int, every: int, parent: int) -> None:
+    """One Hogwild training worker; reports episodes, losses, snapshots and errors on the queue.
+    It ends with the run's process (`parent`), even when that one is killed."""
+    exit_with_parent(parent, poll_s=POLL_S)
     try:
         torch.set_num_threads(1)
         torch.manual_seed(seed * 1_000 + rank)
@@ -383,7 +387,7 @@ def hogwild(ctx: RunContext, problem: Problem) -> Iterator[tuple[int, int, dict[
     mpctx = mp.get_context("spawn")
     shared = Shared(model, bonus, SharedAdam(params, config.lr), mpctx.Value("q", 0), mpctx.Event(), mpctx.Queue())
     procs = [
-        mpctx.Process(target=worker, args=(r, spec.seed, problem, shared, budget, every), name=f"a3c-worker-{r}", daemon=True)
+        mpctx.Process(target=worker, args=(r, spec.seed, problem, shared, budget, every, os.getpid()), name=f"a3c-worker-{r}", daemon=True)
         for r in range(config.workers)
     ]
     for p in procs:

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import threading
-import time
 import traceback
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -26,6 +24,7 @@ from tqdm import tqdm
 from harness import registry
 from harness.envs import FAMILIES
 from harness.errors import InputError
+from harness.lifetime import exit_with_parent
 from harness.plugin import RunContext
 from harness.provenance import provenance
 from harness.spec import RunSpec, resolve_config, run_id
@@ -104,13 +103,7 @@ def execute(spec: RunSpec, root: str, device: str = "cpu") -> Outcome:
 def _exit_with_parent(parent: int) -> None:
     """Pool-worker initializer: end this worker when the sweep's process is gone (SIGTERM, SIGKILL),
     rather than run on unowned; its unfinished run is resumed or redone by the next sweep."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
+    exit_with_parent(parent)
 
 
 def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str) -> Iterator[Outcome]:
