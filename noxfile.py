@@ -46,12 +46,13 @@ def smoke(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
-    """Speed as ratios to the raw simulator, measured in the same run (pytest-benchmark JSON in .bench/)."""
+    """Speed as ratios to the raw simulator, measured in the same run (pytest-benchmark JSON in .bench/,
+    the table of ratios and goals printed and written to results/BENCH.md)."""
     install(session)
     os.makedirs(".bench", exist_ok=True)
     session.run(
         "pytest", "-m", "bench", "tests/bench", "--benchmark-enable", "--benchmark-json", ".bench/benchmarks.json",
-        env={"RRLBENCH_RATIOS_JSON": ".bench/ratios.json"},
+        env={"RRLBENCH_RATIOS_JSON": ".bench/ratios.json", "RRLBENCH_BENCH_MD": "results/BENCH.md"},
     )  # fmt: skip
 
 

@@ -7,19 +7,21 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 RATES: dict[str, float] = {}  # benchmark name -> units (env steps, or runs for sweeps) per second, median round
 
-# (what, numerator, denominator): a ratio of two rates measured in this session.
+# (what, numerator, denominator, goal): a ratio of two rates measured in this session, and the goal
+# the speed issue set for it ("" where none was set).
 RATIOS = [
-    ("Fetch env step through the harness / raw mj_step x20", "fetch_harness_step", "fetch_raw_physics"),
-    ("Fetch expert rollout (controller + env) / raw mj_step x20", "fetch_expert_rollout", "fetch_raw_physics"),
-    ("BC training loop, bc-e2e (update every step) / raw", "bc-e2e_train", "fetch_raw_physics"),
-    ("BC training loop, bc-separate approach stage / raw", "bc-separate_train", "fetch_raw_physics"),
-    ("Fetch sweep (runs/s), 2 local workers / 1", "sweep_local_2", "sweep_local_1"),
-    ("Fetch sweep (runs/s), 2 Ray workers / 1", "sweep_ray_2", "sweep_ray_1"),
-    ("Fetch sweep (runs/s), Ray / local, 1 worker", "sweep_ray_1", "sweep_local_1"),
-    ("Fetch sweep (runs/s), Ray / local, 2 workers", "sweep_ray_2", "sweep_local_2"),
+    ("Fetch env step through the harness / raw mj_step x20", "fetch_harness_step", "fetch_raw_physics", ""),
+    ("Fetch expert rollout (controller + env) / raw mj_step x20", "fetch_expert_rollout", "fetch_raw_physics", ">= 0.85"),
+    ("BC training loop, bc-e2e (update every step) / raw", "bc-e2e_train", "fetch_raw_physics", ">= 0.6"),
+    ("BC training loop, bc-separate approach stage / raw", "bc-separate_train", "fetch_raw_physics", ">= 0.6"),
+    ("Fetch sweep (runs/s), 2 local workers / 1", "sweep_local_2", "sweep_local_1", ">= 1.8"),
+    ("Fetch sweep (runs/s), 2 Ray workers / 1", "sweep_ray_2", "sweep_ray_1", ""),
+    ("Fetch sweep (runs/s), Ray / local, 1 worker", "sweep_ray_1", "sweep_local_1", ""),
+    ("Fetch sweep (runs/s), Ray / local, 2 workers", "sweep_ray_2", "sweep_local_2", ""),
 ]
 
 
@@ -31,15 +33,48 @@ def record(benchmark, name: str, units_per_round: int) -> None:
     benchmark.extra_info["rate_per_s"] = RATES[name]
 
 
+def _goal_met(ratio: float, goal: str) -> str:
+    if not goal:
+        return ""
+    op, value = goal.split()
+    return "yes" if (ratio >= float(value) if op == ">=" else ratio <= float(value)) else "no"
+
+
 def pytest_terminal_summary(terminalreporter) -> None:
-    rows = [(what, RATES[a], RATES[b], RATES[a] / RATES[b]) for what, a, b in RATIOS if a in RATES and b in RATES]
+    rows = [(what, RATES[a], RATES[b], RATES[a] / RATES[b], goal) for what, a, b, goal in RATIOS if a in RATES and b in RATES]
     if not rows:
         return
     tr = terminalreporter
     tr.section("rrlbench speed ratios (same run)")
-    tr.write_line(f"{'what':<62} {'rate/s':>9} {'base/s':>9} {'ratio':>6}")
-    for what, num, den, ratio in rows:
-        tr.write_line(f"{what:<62} {num:>9.3g} {den:>9.3g} {ratio:>6.2f}")
+    tr.write_line(f"{'what':<70} {'rate/s':>9} {'base/s':>9} {'ratio':>6} {'goal':>7} {'met':>4}")
+    for what, num, den, ratio, goal in rows:
+        tr.write_line(f"{what:<70} {num:>9.3g} {den:>9.3g} {ratio:>6.2f} {goal:>7} {_goal_met(ratio, goal):>4}")
     if path := os.environ.get("RRLBENCH_RATIOS_JSON"):
+        records = [{"what": w, "rate": n, "base_rate": d, "ratio": r, "goal": g, "met": _goal_met(r, g)} for w, n, d, r, g in rows]
         with open(path, "w") as f:
-            json.dump([{"what": w, "rate": n, "base_rate": d, "ratio": r} for w, n, d, r in rows], f, indent=2)
+            json.dump(records, f, indent=2)
+    if path := os.environ.get("RRLBENCH_BENCH_MD"):
+        _write_bench_md(path, rows)
+
+
+def _write_bench_md(path: str, rows: list[tuple[str, float, float, float, str]]) -> None:
+    """results/BENCH.md: the latest table, with the machine it came from."""
+    from harness.provenance import provenance
+
+    prov = provenance()
+    lines = [
+        "# Speed ratios (`nox -s bench`)",
+        "",
+        f"Machine: {prov['cpu']}, {prov['cpu_count']} cores, {prov['platform']}; Python {prov['python']}, "
+        f"torch {prov['packages'].get('torch')}, mujoco {prov['packages'].get('mujoco')}; commit {str(prov['git_commit'])[:12]}"
+        f"{' (dirty)' if prov['git_dirty'] else ''}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        "",
+        "Each ratio divides two rates measured in the same pytest-benchmark session (median round).",
+        "",
+        "| what | rate/s | base rate/s | ratio | goal | met |",
+        "| --- | ---: | ---: | ---: | --- | --- |",
+        *(f"| {w} | {n:.4g} | {d:.4g} | {r:.2f} | {g} | {_goal_met(r, g)} |" for w, n, d, r, g in rows),
+        "",
+    ]
+    with open(path, "w") as f:
+        f.write("\n".join(lines))

@@ -25,10 +25,11 @@ FRAMES = 2000
 SHORT, LONG = 50, 650  # agent steps per worker
 
 RATIOS += [
-    ("Mario A3C agent steps per worker, 1 worker / (raw frames / skip)", "a3c_1", "mario_raw_agent"),
-    ("Mario A3C agent steps per worker, 2 workers / (raw frames / skip)", "a3c_2_per_worker", "mario_raw_agent"),
-    ("Mario A3C, 2 workers / 1 (agent steps/s)", "a3c_2", "a3c_1"),
-    ("Mario A3C+ICM / A3C, 1 worker (steps/s; 1/x = time per step)", "a3c-icm_1", "a3c_1"),
+    ("Mario A3C agent steps per worker, 1 worker / (raw frames / skip)", "a3c_1", "mario_raw_agent", ">= 0.85"),
+    ("Mario A3C agent steps per worker, 2 workers / (raw frames / skip)", "a3c_2_per_worker", "mario_raw_agent", ">= 0.85"),
+    ("Mario A3C, 2 workers / 1 (agent steps/s)", "a3c_2", "a3c_1", ">= 1.8"),
+    # time per step ICM / A3C <= 1.3 is steps/s ICM / A3C >= 1 / 1.3
+    ("Mario A3C+ICM / A3C, 1 worker (steps/s; 1/x = time per step)", "a3c-icm_1", "a3c_1", ">= 0.77"),
 ]
 
 
