@@ -191,6 +191,25 @@ class Problem:
     def make_model(self) -> ActorCritic:
         return ActorCritic(self.config.frame_stack, mario.N_ACTIONS)
 
+    # Hooks a problem on another env overrides (algorithms/temporal_cortex.py); Mario's are the defaults.
+
+    def inputs(self, obs: Any) -> torch.Tensor:
+        """An env observation as the model's batch-1 input, on the problem's device."""
+        return frames(obs, self.device)
+
+    def finished(self, info: dict[str, Any], steps: int, ret: float) -> dict[str, Any]:
+        """The figures of one finished training episode (sent from the worker to the run)."""
+        return asdict(mario.finished(info, steps, ret))
+
+    def train_figures(self, episodes: list[dict[str, Any]]) -> dict[str, float]:
+        """Training figures over the episodes finished since the last snapshot."""
+        return _train_figures(episodes)
+
+    def schedule(self, spec: Any) -> tuple[int, int]:
+        """(budget, evaluation interval) in agent steps, the unit of the shared counter."""
+        _, budget = spec.budget
+        return budget, spec.eval_every or budget
+
 
 def sync_grads(local: nn.Module, shared: nn.Module) -> None:
     for lp, sp in zip(local.parameters(), shared.parameters(), strict=True):
@@ -259,12 +278,12 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         seg_obs, seg_next, logits_l, values_l, actions, rewards = [], [], [], [], [], []
         done = False
         for _ in range(min(config.n_steps, left)):
-            x = frames(obs, dev)
+            x = problem.inputs(obs)
             logits, value, state = local(x, state)
             action = int(torch.multinomial(F.softmax(logits, -1), 1).item())
             obs, reward, terminated, truncated, info = env.step(action)
             seg_obs.append(x)
-            seg_next.append(frames(obs, dev))
+            seg_next.append(problem.inputs(obs))
             logits_l.append(logits)
             values_l.append(value)
             actions.append(action)
@@ -285,7 +304,7 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         bootstrap = 0.0
         if not done:
             with torch.no_grad():
-                bootstrap = float(local(frames(obs, dev), state)[1])
+                bootstrap = float(local(problem.inputs(obs), state)[1])
         values = torch.cat(values_l)
         adv = advantages(r, values.detach(), bootstrap, config.gamma, config.gae_lambda)
         loss, stats = actor_critic_loss(torch.cat(logits_l), values, acts, adv, config)
@@ -308,7 +327,7 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
             shared.counter.value = after = before + steps
         shared.messages.put(("update", rank, stats))
         if done:
-            figures = asdict(mario.finished(info, ep_steps, ep_ret))
+            figures = problem.finished(info, ep_steps, ep_ret)
             shared.messages.put(("episode", rank, {**figures, "return_int": ep_int} if bonus is not None else figures))
             obs, _ = env.reset()
             state, ep_steps, ep_ret, ep_int = local.initial_state(), 0, 0.0, 0.0
@@ -373,8 +392,7 @@ def hogwild(ctx: RunContext, problem: Problem) -> Iterator[tuple[int, int, dict[
     end. A worker that raises or dies stops the run within POLL_S seconds with its error.
     """
     config, spec = problem.config, ctx.spec
-    _, budget = spec.budget
-    every = spec.eval_every or budget
+    budget, every = problem.schedule(spec)
     torch.manual_seed(spec.seed)
     model, bonus = problem.make_model().share_memory(), problem.make_bonus()
     if bonus is not None:
@@ -412,13 +430,13 @@ def hogwild(ctx: RunContext, problem: Problem) -> Iterator[tuple[int, int, dict[
                 finished += 1
             elif kind == "snapshot" and who > last:
                 last = who
-                yield who, finished, weights(body), {**_train_figures(episodes), **_means(losses)}
+                yield who, finished, weights(body), {**problem.train_figures(episodes), **_means(losses)}
                 episodes, losses = [], []
         for p in procs:
             p.join(timeout=30)
         steps = shared.counter.value
         if steps > last:
-            yield steps, finished, weights(snapshot(model, bonus)), {**_train_figures(episodes), **_means(losses)}
+            yield steps, finished, weights(snapshot(model, bonus)), {**problem.train_figures(episodes), **_means(losses)}
     finally:
         shared.stop.set()
         for p in procs:
