@@ -1,0 +1,404 @@
+"""The temporal cortex (beyond the thesis, its ch. 5 and its author's `LSTM/` code); plugin `temporal-cortex`.
+
+Instead of the hand-coded phase switching of the reactive schedules, a recurrent actor-critic learns
+which frozen behaviour to fire when, by reinforcement learning on the env's own reward:
+
+- behaviours: the approach / manipulate / retract heads and feature extractor of a finished
+  `bc-separate-freeze` run, loaded frozen (never in an optimiser); `behaviours=PATH` names its
+  checkpoint.pt or run folder, or, left empty, the run trains them first into `RUN/behaviours/`
+  (a bc-separate-freeze run at the `bc_*` budgets, deterministic from the seed);
+- sequencer: every `decide_every` env steps it sees the frozen features of the 28-value policy input
+  (the representation the behaviours act on) and its own previous choice, and its LSTM picks one of
+  the three behaviours; that head moves the gripper and the gripper command follows the chosen
+  behaviour (fetch.GRIPPER); there is no fourth "hold" choice (the author's sequencer had three too);
+- reward: the env's reward under the spec's setting (sparse: -1/0 a step; dense: minus the block's
+  distance to the goal), averaged over the decision's env steps so its scale does not depend on
+  `decide_every`;
+- training: the Hogwild advantage actor-critic of algorithms/a3c.py (shared Adam, GAE, entropy bonus,
+  the same workers, counter, snapshots and failure handling), through an `a3c.Problem` whose env is
+  the sequencer's view of Fetch; nothing of the loop is copied here.
+
+Evaluation: greedy choices on the run's evaluation seeds; every evaluation point also records the
+behaviour chosen at every step of its first episode (`sequences.json`, and `sequence` in metrics.csv).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from algorithms import a3c, reactive_bc
+from harness import checkpoint
+from harness.envs import fetch
+from harness.envs.fetch import Phase
+from harness.errors import InputError
+from harness.plugin import Algorithm, RunContext, eval_seed, train_seed
+from harness.store import atomic_write_text
+
+SOURCE = "bc-separate-freeze"  # the algorithm whose learned, frozen behaviours the cortex sequences
+CHOICES = ("approach", "manipulate", "retract")  # action index -> behaviour
+LETTERS = "AMR"
+PHASES = tuple(reactive_bc.BEHAVIOURS[c] for c in CHOICES)
+SEQUENCES = "sequences.json"
+
+
+@dataclass(frozen=True)
+class CortexConfig:
+    behaviours: str = ""  # a bc-separate-freeze checkpoint.pt or run folder; empty: train them first in this run
+    behaviour_hidden: int = 128  # the behaviours' feature width (checked against the checkpoint)
+    decide_every: int = 5  # env steps per decision (it must divide the 50-step episode)
+    lstm: int = 32  # the author's sequencer: LSTMCell(128, 32)
+    # The A3C machinery's settings (algorithms/a3c.py), per decision.
+    workers: int = 2
+    lr: float = 5e-4
+    gamma: float = 0.95
+    gae_lambda: float = 1.0
+    entropy_coef: float = 0.01
+    value_coef: float = 0.5
+    n_steps: int = 10  # decisions per update (10 = one whole episode at decide_every=5)
+    max_grad_norm: float = 40.0
+    # Behaviours trained in this run when `behaviours` is empty: bc-separate-freeze at these budgets.
+    bc_approach_episodes: int = 400
+    bc_manipulate_episodes: int = 200
+    bc_retract_episodes: int = 600
+    bc_eval_every: int = 50
+    bc_eval_episodes: int = 20
+
+
+def decisions_per_episode(config: CortexConfig) -> int:
+    return fetch.EPISODE_STEPS // config.decide_every
+
+
+# ---------------------------------------------------------------- frozen behaviours
+
+
+def checkpoint_path(behaviours: str) -> Path:
+    """A run folder names its checkpoint.pt."""
+    path = Path(behaviours)
+    return path / checkpoint.CHECKPOINT if path.is_dir() else path
+
+
+def load_behaviours(path: Path, hidden: int) -> reactive_bc.ReactiveNet:
+    """The finished bc-separate-freeze network, checked, frozen and in eval mode."""
+    ckpt = reactive_bc.load_stage_checkpoint(str(path))
+    reactive_bc.check_checkpoint(SOURCE, reactive_bc.ReactiveConfig(hidden=hidden), ckpt, str(path))
+    missing = [s for s in CHOICES if s not in ckpt["stages_done"]]
+    if missing:
+        raise InputError(f"checkpoint {path} of {SOURCE} has not learned {', '.join(missing)} yet")
+    net = reactive_bc.ReactiveNet(reactive_bc.head_sizes(reactive_bc.SCHEDULES[SOURCE]), hidden)
+    net.load_state_dict(ckpt["model"])
+    return net.requires_grad_(False).eval()
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# ---------------------------------------------------------------- the sequencer's env
+
+
+class SequencerEnv:
+    """FetchPickAndPlace as the sequencer sees it: action i fires behaviour CHOICES[i] for
+    `decide_every` env steps; the observation is the behaviours' frozen features of the policy input
+    and the previous choice (one-hot).
+
+    Training resets follow the A3C worker: its first `reset(seed=rank)` starts that worker's stream of
+    training episodes, train_seed(run seed, rank + workers * k), disjoint from the evaluation seeds.
+    `trace` is the behaviour chosen at every env step of the current episode, `phases` what the
+    scripted phase detector says at those steps (for comparison only: it steers nothing).
+    """
+
+    def __init__(self, reward: str, net: reactive_bc.ReactiveNet, decide_every: int, run_seed: int, workers: int) -> None:
+        self.env = fetch.make_env(reward)
+        self.net, self.decide_every = net, decide_every
+        self.run_seed, self.workers = run_seed, workers
+        self.stream, self.k = 0, 0
+        self.tracker = fetch.PhaseTracker()
+        self.trace: list[int] = []
+        self.phases: list[int] = []
+        self.obs: dict = {}
+        self.prev = -1
+        self.ret = 0.0  # the env's reward summed over the current episode
+
+    @property
+    def obs_dim(self) -> int:
+        return self.net.features[-2].out_features + len(CHOICES)
+
+    def _view(self) -> np.ndarray:
+        with torch.inference_mode():
+            features = self.net.features(torch.from_numpy(fetch.policy_input(self.obs))).numpy()
+        onehot = np.zeros(len(CHOICES), dtype=np.float32)
+        if self.prev >= 0:
+            onehot[self.prev] = 1.0
+        return np.concatenate([features, onehot]).astype(np.float32)
+
+    def begin(self, seed: int) -> tuple[np.ndarray, dict]:
+        """Start an episode from `env.reset(seed=seed)`."""
+        self.obs, info = self.env.reset(seed=seed)
+        self.tracker.reset()
+        self.trace, self.phases, self.prev, self.ret = [], [], -1, 0.0
+        return self._view(), info
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        if seed is not None:  # the worker's rank
+            self.stream, self.k = seed, 0
+        episode = self.stream + self.workers * self.k
+        self.k += 1
+        return self.begin(train_seed(self.run_seed, episode))
+
+    def motion(self, choice: int, obs: dict) -> np.ndarray:
+        """The env action of behaviour `choice` in this state: its frozen head's (x, y, z) and its gripper command."""
+        with torch.inference_mode():
+            xyz = self.net(torch.from_numpy(fetch.policy_input(obs)), CHOICES[choice]).numpy()
+        return reactive_bc.to_action(PHASES[choice], xyz, e2e=False)
+
+    def step(self, choice: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        total, n, terminated, truncated, info = 0.0, 0, False, False, {}
+        for _ in range(self.decide_every):
+            self.trace.append(choice)
+            self.phases.append(int(self.tracker.update(self.obs)))
+            self.obs, reward, terminated, truncated, info = self.env.step(self.motion(choice, self.obs))
+            total, n = total + float(reward), n + 1
+            if terminated or truncated:
+                break
+        self.ret += total
+        self.prev = choice
+        return self._view(), total / n, terminated, truncated, info
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def agreement(trace: list[int], phases: list[int]) -> float:
+    """Share of steps where the chosen behaviour is the one the hand-coded switching would fire
+    (its final hold phase counts as retract: the retract head holds the block at the goal)."""
+    scripted = [min(p, Phase.RETRACT) for p in phases]
+    return float(np.mean([PHASES[c] == p for c, p in zip(trace, scripted, strict=True)])) if trace else 0.0
+
+
+def run_length(trace: list[int]) -> str:
+    """A compact sequence: 'A12 M5 R33' (letter of the behaviour, consecutive env steps)."""
+    out: list[str] = []
+    for choice in trace:
+        if out and out[-1][0] == LETTERS[choice]:
+            out[-1] = f"{LETTERS[choice]}{int(out[-1][1:]) + 1}"
+        else:
+            out.append(f"{LETTERS[choice]}1")
+    return " ".join(out)
+
+
+# ---------------------------------------------------------------- the sequencer network
+
+
+class Sequencer(nn.Module):
+    """Frozen features (+ previous choice) -> LSTMCell -> logits over the behaviours and a value,
+    the interface algorithms/a3c.py's loop drives (initial_state, forward(x, state))."""
+
+    def __init__(self, inputs: int, hidden: int = 32) -> None:
+        super().__init__()
+        self.lstm = nn.LSTMCell(inputs, hidden)
+        self.policy = nn.Linear(hidden, len(CHOICES))
+        self.value = nn.Linear(hidden, 1)
+        self.hidden = hidden
+
+    def initial_state(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        device = self.value.weight.device
+        return torch.zeros(batch, self.hidden, device=device), torch.zeros(batch, self.hidden, device=device)
+
+    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]):
+        h, c = self.lstm(x, state)
+        return self.policy(h), self.value(h).squeeze(-1), (h, c)
+
+
+@dataclass
+class CortexProblem(a3c.Problem):
+    """The A3C problem on Fetch: the sequencer's env, its network, episode figures and budget in decisions."""
+
+    behaviours: str = ""  # the checkpoint file (resolved): every worker loads its own frozen copy
+    seed: int = 0
+
+    def make_env(self) -> SequencerEnv:
+        net = load_behaviours(Path(self.behaviours), self.config.behaviour_hidden)
+        return SequencerEnv(self.reward, net, self.config.decide_every, self.seed, self.config.workers)
+
+    def make_model(self) -> Sequencer:
+        return Sequencer(self.config.behaviour_hidden + len(CHOICES), self.config.lstm)
+
+    def inputs(self, obs: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(obs).unsqueeze(0).to(self.device)
+
+    def finished(self, info: dict[str, Any], steps: int, ret: float) -> dict[str, Any]:
+        return {"success": float(info.get("is_success", 0.0)), "ret": ret}
+
+    def train_figures(self, episodes: list[dict[str, Any]]) -> dict[str, float]:
+        if not episodes:
+            return {}
+        return {
+            "train_success": float(np.mean([e["success"] for e in episodes])),
+            "train_return": float(np.mean([e["ret"] for e in episodes])),
+        }
+
+    def schedule(self, spec: Any) -> tuple[int, int]:
+        per = decisions_per_episode(self.config)
+        return spec.episodes * per, (spec.eval_every or spec.episodes) * per
+
+
+# ---------------------------------------------------------------- evaluation
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    success_rate: float
+    return_mean: float
+    phase_agreement: float
+    trace: list[int]  # the first episode's behaviour per env step
+    phases: list[int]  # the scripted detector's phase at those steps
+
+
+def evaluate(problem: CortexProblem, env: SequencerEnv, weights: dict[str, Any], run_seed: int, episodes: int) -> Evaluation:
+    """Greedy choices (argmax) on the run's evaluation seeds, the same episodes at every point."""
+    model = problem.make_model().to(problem.device)
+    model.load_state_dict(weights["model"])
+    wins, returns, agree, first = 0, [], [], None
+    with torch.inference_mode():
+        for j in range(episodes):
+            obs, _ = env.begin(eval_seed(run_seed, j))
+            state, done, info = model.initial_state(), False, {}
+            while not done:
+                logits, _, state = model(problem.inputs(obs), state)
+                obs, _, terminated, truncated, info = env.step(int(logits.argmax(-1).item()))
+                done = terminated or truncated
+            wins += bool(info.get("is_success", 0.0))
+            returns.append(env.ret)
+            agree.append(agreement(env.trace, env.phases))
+            if first is None:
+                first = (list(env.trace), list(env.phases))
+    assert first is not None
+    return Evaluation(wins / episodes, float(np.mean(returns)), float(np.mean(agree)), *first)
+
+
+# ---------------------------------------------------------------- behaviours trained in the run
+
+
+def bc_config(config: CortexConfig) -> reactive_bc.ReactiveConfig:
+    return reactive_bc.ReactiveConfig(
+        hidden=config.behaviour_hidden,
+        approach_episodes=config.bc_approach_episodes,
+        manipulate_episodes=config.bc_manipulate_episodes,
+        retract_episodes=config.bc_retract_episodes,
+    )
+
+
+def train_behaviours(ctx: RunContext) -> tuple[Path, dict[str, Any]]:
+    """A bc-separate-freeze run into RUN/behaviours/ (its own metrics.csv, checkpoints), from the
+    run's seed; the same seed and bc_* budgets give the same behaviours."""
+    from harness.spec import RunSpec  # a plain dataclass; the BC trainer reads its budget from it
+    from harness.telemetry import MetricsLog
+
+    config = ctx.config
+    folder = ctx.run_dir / "behaviours"
+    folder.mkdir(exist_ok=True)
+    bc = bc_config(config)
+    total = bc.approach_episodes + bc.manipulate_episodes + bc.retract_episodes
+    spec = RunSpec(SOURCE, fetch.FAMILY, "sparse", ctx.spec.seed, total, None, config.bc_eval_every, config.bc_eval_episodes,
+                   dataclasses.asdict(bc))  # fmt: skip
+    sub = RunContext(spec=spec, config=bc, run_dir=folder, metrics=MetricsLog(folder / "metrics.csv"), device=ctx.device)
+    figures = reactive_bc.make_train(SOURCE)(sub)
+    return folder / checkpoint.CHECKPOINT, figures
+
+
+# ---------------------------------------------------------------- the run
+
+
+def validate(config: CortexConfig) -> None:
+    """One sentence for a config that cannot run: bad numbers, or behaviours that are not a finished
+    bc-separate-freeze model of the expected shape."""
+    for key in ("workers", "n_steps", "decide_every", "lstm", "behaviour_hidden", "bc_eval_every", "bc_eval_episodes"):
+        if getattr(config, key) < 1:
+            raise InputError(f"{key} of temporal-cortex must be at least 1, not {getattr(config, key)}")
+    if fetch.EPISODE_STEPS % config.decide_every:
+        raise InputError(f"decide_every must divide the {fetch.EPISODE_STEPS}-step episode, not {config.decide_every}")
+    if not 0 < config.gamma <= 1 or not 0 <= config.gae_lambda <= 1 or config.lr <= 0:
+        raise InputError("gamma must lie in (0, 1], gae_lambda in [0, 1] and lr above 0")
+    if config.behaviours:
+        path = checkpoint_path(config.behaviours)
+        if not path.is_file():
+            raise InputError(f"behaviour checkpoint {path} does not exist (give a {SOURCE} run's checkpoint.pt or run folder)")
+        load_behaviours(path, config.behaviour_hidden)
+    else:
+        for stage in CHOICES:
+            if getattr(config, f"bc_{stage}_episodes") < 1:
+                raise InputError(f"bc_{stage}_episodes of temporal-cortex must be at least 1")
+
+
+def train(ctx: RunContext) -> dict[str, Any]:
+    spec, config = ctx.spec, ctx.config
+    if config.behaviours:
+        path, source = checkpoint_path(config.behaviours).resolve(), str(checkpoint_path(config.behaviours))
+        trained: dict[str, Any] = {}
+    else:
+        path, bc = train_behaviours(ctx)
+        source = "trained in this run (behaviours/)"
+        trained = {"behaviour_episodes": bc["episodes"], "behaviour_env_steps": bc["env_steps"]}
+    problem = CortexProblem(spec.reward, config, device=ctx.device, behaviours=str(path), seed=spec.seed)
+    env = problem.make_env()
+    # The same behaviours under the hand-coded switching, on the same evaluation episodes: the yardstick.
+    scripted = reactive_bc.evaluate(env.env, env.net, CHOICES, spec.seed, spec.eval_episodes)
+    per = decisions_per_episode(config)
+    sequences: list[dict[str, Any]] = []
+    result: Evaluation | None = None
+    steps = episodes = 0
+    for steps, episodes, weights, figures in a3c.hogwild(ctx, problem):
+        result = evaluate(problem, env, weights, spec.seed, spec.eval_episodes)
+        sequence = run_length(result.trace)
+        ctx.log(
+            episode=episodes,
+            env_step=steps * config.decide_every,
+            success_rate=result.success_rate,
+            return_mean=result.return_mean,
+            phase_agreement=result.phase_agreement,
+            sequence=sequence,
+            **figures,
+        )
+        chosen, scripted_phase = [CHOICES[c] for c in result.trace], [Phase(p).name.lower() for p in result.phases]
+        point = {"episode": episodes, "eval_seed": eval_seed(spec.seed, 0), "sequence": sequence}
+        sequences.append({**point, "chosen": chosen, "scripted_phase": scripted_phase})
+        atomic_write_text(ctx.run_dir / SEQUENCES, json.dumps(sequences, indent=1))
+    env.close()
+    assert result is not None
+    checkpoint.save(ctx.run_dir / checkpoint.CHECKPOINT, {"algorithm": "temporal-cortex", "config": dataclasses.asdict(config), **weights})
+    return {
+        "episodes": episodes,
+        "env_steps": steps * config.decide_every,
+        "decisions": steps,
+        "decisions_per_episode": per,
+        "success_rate": result.success_rate,
+        "phase_agreement": result.phase_agreement,
+        "sequence": run_length(result.trace),
+        "behaviours": source,
+        "behaviours_sha256": file_sha256(path),
+        "behaviours_scripted_success": scripted,
+        **trained,
+    }
+
+
+TEMPORAL_CORTEX = Algorithm(
+    name="temporal-cortex",
+    envs=reactive_bc.FETCH,
+    config=CortexConfig,
+    train=train,
+    budget_units=("episodes",),
+    default_budget=9000,  # the author's Figure 4 runs about 9000 episodes
+    default_eval_every=500,
+    default_eval_episodes=50,
+    description="learned LSTM sequencer (A3C) over frozen bc-separate-freeze behaviours",
+    validate=validate,
+)
