@@ -1,0 +1,178 @@
+"""The temporal cortex: a learned sequencer over frozen bc-separate-freeze behaviours, on real Fetch."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from algorithms import temporal_cortex as tc
+from conftest import CLOCK, cli, tree_digest
+from harness import registry, runner
+from harness.envs import fetch
+from harness.spec import RunSpec, resolve
+from harness.store import Store
+
+PLUGIN = Path("/tmp/cortex-ep")  # throwaway dist-info until the package is reinstalled with its entry point
+BC_FAST = {"approach_episodes": 6, "manipulate_episodes": 3, "retract_episodes": 3}
+CX_FAST = {"bc_approach_episodes": 4, "bc_manipulate_episodes": 2, "bc_retract_episodes": 2, "bc_eval_every": 2, "bc_eval_episodes": 2}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _entry_point():
+    """Make `temporal-cortex` findable (here and in CLI subprocesses) before pyproject.toml's entry
+    point is installed: a throwaway dist-info, as tests/plugins does for the test plugins."""
+    if "temporal-cortex" in registry.load().algorithms:
+        yield
+        return
+    info = PLUGIN / "rrlbench_cortex-0.0.dist-info"
+    info.mkdir(parents=True, exist_ok=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: rrlbench-cortex-local\nVersion: 0.0\n")
+    (info / "entry_points.txt").write_text("[rrlbench.algorithms]\ntemporal-cortex = algorithms.temporal_cortex:TEMPORAL_CORTEX\n")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(PLUGIN))
+        mp.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(PLUGIN), str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH")])))
+        yield
+
+
+def execute(root: Path, algorithm: str, reward: str = "sparse", episodes: int = 6, eval_every: int = 3, **config):
+    spec, _ = resolve(
+        RunSpec(algorithm, "fetch-pick-place", reward, seed=0, episodes=episodes, eval_every=eval_every, eval_episodes=2, config=config),
+        registry.load(),
+    )
+    out = runner.execute(spec, str(root))
+    assert out.status == "done", out.error
+    return out, Store(root).run_dir(out.run_id)
+
+
+@pytest.fixture(scope="module")
+def behaviours(tmp_path_factory) -> Path:
+    """A finished (tiny) bc-separate-freeze run's checkpoint."""
+    _, folder = execute(tmp_path_factory.mktemp("bc"), "bc-separate-freeze", episodes=12, eval_every=6, lr=1e-3, **BC_FAST)
+    return folder / "checkpoint.pt"
+
+
+def rows(folder: Path) -> list[dict]:
+    return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader((folder / "metrics.csv").open())]
+
+
+def test_the_sequencers_action_switches_the_executing_behaviour(behaviours):
+    net = tc.load_behaviours(behaviours, 128)
+    env = tc.SequencerEnv("sparse", net, decide_every=1, run_seed=0, workers=1)
+    raw = fetch.make_env("sparse")
+    reached = []
+    for choice, name in enumerate(tc.CHOICES):
+        env.begin(123)
+        obs, _ = raw.reset(seed=123)
+        expected = np.empty(fetch.ACTION_DIM, dtype=np.float32)
+        with torch.no_grad():
+            expected[:3] = net(torch.from_numpy(fetch.policy_input(obs)), name).numpy()
+        expected[3] = fetch.GRIPPER[tc.PHASES[choice]]
+        env.step(choice)
+        after, *_ = raw.step(np.clip(expected, -1, 1))
+        assert env.trace == [choice]
+        np.testing.assert_array_equal(env.obs["observation"], after["observation"])  # that head, that gripper command, executed
+        reached.append(env.obs["observation"][:3].copy())
+    # the three behaviours move the gripper differently from the same state
+    assert not np.allclose(reached[0], reached[1]) and not np.allclose(reached[1], reached[2])
+    assert env.trace == [2] and tc.run_length([1, 1, 0, 2, 2, 2]) == "M2 A1 R3"
+    raw.close()
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def cortex_runs(behaviours, tmp_path_factory):
+    """The same one-worker spec twice, in two stores (dense), with the behaviours named by path."""
+    return [
+        execute(tmp_path_factory.mktemp(f"cx{i}"), "temporal-cortex", "dense", episodes=6, behaviours=str(behaviours), workers=1, lr=1e-2)
+        for i in range(2)
+    ]
+
+
+def test_behaviour_weights_do_not_change_while_the_sequencer_trains(behaviours, cortex_runs):
+    before = torch.load(behaviours, weights_only=True)["model"]
+    (out, folder), _ = cortex_runs
+    assert out.summary["behaviours_sha256"] == tc.file_sha256(behaviours)  # the file itself untouched
+    final = torch.load(folder / "checkpoint.pt", weights_only=True)["model"]
+    tc.Sequencer(131, 32).load_state_dict(final)  # the saved model is the sequencer alone: behaviours are not in it
+    net = tc.load_behaviours(behaviours, 128)
+    assert all(not p.requires_grad for p in net.parameters())
+    assert all(torch.equal(net.state_dict()[k], before[k]) for k in before)
+    torch.manual_seed(0)  # hogwild's initialisation: the sequencer itself did learn
+    fresh = tc.Sequencer(131, 32).state_dict()
+    assert any(not torch.equal(fresh[k], final[k]) for k in final)
+
+
+def test_cortex_run_logs_success_and_the_chosen_sequence(cortex_runs):
+    (out, folder), _ = cortex_runs
+    r = rows(folder)
+    assert [row["episode"] for row in r] == ["0", "3", "6"] and r[-1]["env_step"] == "300"
+    assert out.summary["episodes"] == 6 and out.summary["env_steps"] == 300 and 0 <= out.summary["success_rate"] <= 1
+    seqs = json.loads((folder / tc.SEQUENCES).read_text())
+    assert len(seqs) == 3 and all(len(s["chosen"]) == fetch.EPISODE_STEPS == len(s["scripted_phase"]) for s in seqs)
+    assert set(seqs[-1]["chosen"]) <= set(tc.CHOICES) and seqs[-1]["sequence"] == r[-1]["sequence"]
+    assert sum(int(part[1:]) for part in r[-1]["sequence"].split()) == fetch.EPISODE_STEPS
+
+
+def test_one_worker_cortex_is_deterministic(cortex_runs):
+    (a, fa), (b, fb) = cortex_runs
+    assert a.run_id == b.run_id and rows(fa) == rows(fb)
+    assert {k: v for k, v in a.summary.items() if k not in CLOCK} == {k: v for k, v in b.summary.items() if k not in CLOCK}
+    assert (fa / tc.SEQUENCES).read_text() == (fb / tc.SEQUENCES).read_text()
+
+
+def test_without_a_checkpoint_the_run_trains_its_behaviours_first(tmp_path):
+    out, folder = execute(tmp_path, "temporal-cortex", "sparse", episodes=2, eval_every=2, workers=1, **CX_FAST)
+    assert out.summary["behaviours"] == "trained in this run (behaviours/)"
+    assert out.summary["behaviour_episodes"] == 8 and (folder / "behaviours" / "checkpoint.pt").is_file()
+    bc_rows = list(csv.DictReader((folder / "behaviours" / "metrics.csv").open()))
+    assert bc_rows[-1]["stage"] == "final"
+    assert out.summary["behaviours_sha256"] == tc.file_sha256(folder / "behaviours" / "checkpoint.pt")
+
+
+def test_two_workers_share_the_budget(behaviours, tmp_path):
+    out, folder = execute(tmp_path, "temporal-cortex", "sparse", episodes=4, eval_every=4, behaviours=str(behaviours.parent), workers=2)
+    # Hogwild workers may each start a last segment when the counter says one is left (as in A3C)
+    assert 4 <= out.summary["episodes"] <= 5 and out.summary["env_steps"] == 50 * out.summary["episodes"]
+    assert rows(folder)[-1]["train_success"] != ""
+
+
+def bad(root: Path, *sets: str) -> str:
+    before = tree_digest(root)
+    r = cli(
+        "run",
+        "temporal-cortex",
+        "--env",
+        "fetch-pick-place",
+        "--episodes",
+        "2",
+        "--results",
+        str(root),
+        *[a for s in sets for a in ("--set", s)],
+    )
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert tree_digest(root) == before and not (root / "runs").exists()
+    return r.stderr
+
+
+def test_missing_behaviour_checkpoint_is_one_sentence_exit_2(tmp_path):
+    assert "behaviour checkpoint" in bad(tmp_path, f"behaviours={tmp_path / 'nowhere' / 'checkpoint.pt'}")
+    assert "does not exist" in bad(tmp_path, f"behaviours={tmp_path}")  # a folder without a checkpoint.pt
+
+
+def test_mismatched_behaviour_checkpoint_is_one_sentence_exit_2(behaviours, tmp_path):
+    assert "another network shape" in bad(tmp_path, f"behaviours={behaviours}", "behaviour_hidden=64")
+    e2e = tmp_path / "e2e"
+    _, folder = execute(e2e, "bc-e2e", episodes=2, eval_every=2)
+    assert "is from bc-e2e, not bc-separate-freeze" in bad(tmp_path, f"behaviours={folder}")
+    assert "has not learned manipulate, retract yet" in bad(tmp_path, f"behaviours={behaviours.parent / 'stage-approach.pt'}")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    assert "cannot be read" in bad(tmp_path, f"behaviours={junk}")
+    assert "decide_every must divide" in bad(tmp_path, "decide_every=7")
