@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from harness.spec import RunSpec
-    from harness.telemetry import MetricsLog
+    from harness.telemetry import MetricsLog, NullRollout, Recording, Rollout
 
 
 @dataclass(frozen=True)
@@ -49,10 +49,29 @@ class RunContext:
     metrics: MetricsLog
     device: str = "cpu"
     resume: dict[str, Any] | None = None  # this run's last checkpoint, when an unfinished run continues
+    recording: Recording | None = None  # the run's recording.rrd (None: recording off)
 
     def log(self, **row: Any) -> None:
-        """Record one evaluation point (a row of metrics.csv)."""
+        """Record one evaluation point: a row of metrics.csv, and its figures as time series."""
         self.metrics.log(row)
+        if self.recording is not None:
+            self.recording.row(self.metrics.rows[-1])
+
+    def rollout(self, index: int, *, episode: int, env_step: int, note: str = "") -> Rollout | NullRollout:
+        """A recorder for evaluation episode `index` of the evaluation point in progress (the one the
+        next `ctx.log` reports), at training progress `episode` / `env_step`.
+
+        Use it as `with ctx.rollout(j, episode=..., env_step=...) as rec:` around the episode; per
+        step call `rec.point3d / scalar / scalars / state / text / image / image_stack`, then
+        `rec.next()`. Only the first few episodes of an evaluation point are recorded (the run's
+        `record_rollouts`); for the others, and with recording off, `rec.active` is False and every
+        call does nothing. Recording only reads values: it must never draw from an RNG the run uses.
+        """
+        from harness.telemetry import NULL_ROLLOUT
+
+        if self.recording is None:
+            return NULL_ROLLOUT
+        return self.recording.rollout(index, len(self.metrics.rows), episode, env_step, note)
 
     def checkpoint(self, state: dict[str, Any]) -> None:
         """Save the state to continue from after a crash: `ctx.resume` gets it back on the rerun.
@@ -63,6 +82,8 @@ class RunContext:
         from harness import checkpoint
 
         meta = {"run_id": self.run_dir.name, "metrics_rows": len(self.metrics.rows), "wall_s": self.metrics.elapsed()}
+        if self.recording is not None:
+            meta["rollout_frame"] = self.recording.frame  # the resumed run's recording continues the frame count
         checkpoint.save(self.run_dir / checkpoint.CHECKPOINT, {**state, "resume_meta": meta})
 
 

@@ -30,10 +30,11 @@ from harness.plugin import RunContext
 from harness.provenance import provenance
 from harness.spec import RunSpec, resolve_config, run_id
 from harness.store import CHECKPOINT, METRICS, Store
-from harness.telemetry import MetricsLog
+from harness.telemetry import MetricsLog, Recording, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
 EXECUTORS = ("local", "ray")
+DEFAULT_RECORD = RecordOptions()
 
 
 @dataclass(frozen=True)
@@ -53,8 +54,9 @@ def _set_threads() -> int:
     return torch.get_num_threads()
 
 
-def execute(spec: RunSpec, root: str, device: str = "cpu") -> Outcome:
-    """Run one resolved spec into the store at `root` (in whichever process calls it)."""
+def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions = DEFAULT_RECORD) -> Outcome:
+    """Run one resolved spec into the store at `root` (in whichever process calls it); `record`
+    says how much goes into its recording (not part of the run id: it never changes the numbers)."""
     rid = run_id(spec)
     store = Store(root)
     done, problem = store.verify(rid)
@@ -65,7 +67,7 @@ def execute(spec: RunSpec, root: str, device: str = "cpu") -> Outcome:
     config = resolve_config(algo, spec.config)
     threads = _set_threads()
     folder = store.run_dir(rid)
-    resume, metrics = None, None
+    resume, metrics, frame = None, None, 0
     if not problem and algo.resumable and (folder / CHECKPOINT).exists():
         from harness import checkpoint
 
@@ -75,14 +77,17 @@ def execute(spec: RunSpec, root: str, device: str = "cpu") -> Outcome:
             if meta["run_id"] != rid:
                 raise ValueError("it belongs to another run")
             metrics = MetricsLog(folder / METRICS, keep_rows=meta["metrics_rows"], elapsed=meta["wall_s"])
+            frame = int(meta.get("rollout_frame", 0))
             notes.append(f"resumed from its checkpoint ({meta['metrics_rows']} evaluation points, {meta['wall_s']:.0f} s in)")
         except (InputError, KeyError, TypeError, ValueError, OSError) as exc:
             resume = None
             notes.append(f"its checkpoint could not be used ({exc}); starting again from zero")
-    doc = {"run_id": rid, "spec": spec.to_dict(), "device": device, "provenance": {**provenance(), "torch_threads": threads}}
+    doc = {"run_id": rid, "spec": spec.to_dict(), "device": device, "record": record.as_dict()}
+    doc["provenance"] = {**provenance(), "torch_threads": threads}
     store.begin(rid, doc, resume=resume is not None)
     metrics = metrics or MetricsLog(folder / METRICS)
-    ctx = RunContext(spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume)
+    recording = Recording(folder, rid, spec.env, record, frame) if record.record else None
+    ctx = RunContext(spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume, recording=recording)
     try:
         figures = algo.train(ctx)
         missing = [k for k in ("episodes", "env_steps", *FAMILIES[spec.env].summary_keys) if k not in figures]
@@ -92,6 +97,9 @@ def execute(spec: RunSpec, root: str, device: str = "cpu") -> Outcome:
         error = f"{type(exc).__name__}: {exc}"
         store.fail(rid, error, traceback.format_exc())
         return Outcome(rid, spec, "failed", error=error, notes=tuple(notes))
+    finally:
+        if recording is not None:  # also after an exception: the recording up to the crash, with its footer
+            recording.close()
     base = {"run_id": rid, "algorithm": spec.algorithm, "env": spec.env, "reward": spec.reward, "seed": spec.seed}
     summary = {**base, **figures, "wall_s": metrics.elapsed()}
     store.finish(rid, summary)
@@ -113,14 +121,14 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str) -> Iterator[Outcome]:
+def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, record: RecordOptions) -> Iterator[Outcome]:
     if workers <= 1 or len(todo) <= 1:
         for _, spec in todo:
-            yield execute(spec, root, device)
+            yield execute(spec, root, device, record)
         return
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(execute, spec, root, device): (rid, spec) for rid, spec in todo}
+        futures = {pool.submit(execute, spec, root, device, record): (rid, spec) for rid, spec in todo}
         for fut in as_completed(futures):
             rid, spec = futures[fut]
             try:
@@ -132,7 +140,9 @@ def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str
                 yield Outcome(rid, spec, "failed", error=f"{type(exc).__name__}: {exc}")
 
 
-def _ray(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, address: str | None) -> Iterator[Outcome]:
+def _ray(
+    todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, address: str | None, record: RecordOptions
+) -> Iterator[Outcome]:
     try:
         import ray
     except ImportError:
@@ -147,7 +157,7 @@ def _ray(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, 
         except Exception as exc:
             raise InputError(f"cannot start or reach Ray at {address or 'a new local instance'} ({type(exc).__name__}: {exc})") from None
     task = ray.remote(num_cpus=1, num_gpus=1 if device == "cuda" else 0, max_retries=0)(execute)
-    pending = {task.remote(spec, root, device): (rid, spec) for rid, spec in todo}
+    pending = {task.remote(spec, root, device, record): (rid, spec) for rid, spec in todo}
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
@@ -185,12 +195,13 @@ def sweep(
     executor: str = "local",
     address: str | None = None,
     progress: bool = True,
+    record: RecordOptions = DEFAULT_RECORD,
 ) -> list[Outcome]:
     """Run every spec (duplicates once), in spec order in the result; keeps going past failures."""
     root = str(Path(root).resolve())  # Ray workers and spawned processes may not share our cwd
     outcomes = {o.run_id: o for o in stored(specs, root)}
     todo = [(o.run_id, o.spec) for o in outcomes.values() if o.status != "skipped"]
-    runs = _ray(todo, root, workers, device, address) if executor == "ray" else _local(todo, root, workers, device)
+    runs = _ray(todo, root, workers, device, address, record) if executor == "ray" else _local(todo, root, workers, device, record)
     with tqdm(total=len(todo), desc="runs", unit="run", disable=not progress or not todo, leave=False) as bar:
         for outcome in runs:
             outcomes[outcome.run_id] = outcome

@@ -116,11 +116,13 @@ class Store:
 
     def begin(self, run_id: str, spec_doc: dict[str, Any], resume: bool = False) -> Path:
         """Start an unfinished run afresh (clearing what an earlier attempt left) or, resuming, keep
-        its metrics and checkpoint; then write spec.json."""
+        its metrics, checkpoint and recording parts; then write spec.json."""
         folder = self.run_dir(run_id)
         folder.mkdir(parents=True, exist_ok=True)
-        stale = [FAILED, SUMMARY] + ([] if resume else [METRICS, CHECKPOINT])
-        for path in [folder / name for name in stale] + list(folder.glob(".*.tmp")):
+        stale = [folder / name for name in [FAILED, SUMMARY] + ([] if resume else [METRICS, CHECKPOINT])]
+        if not resume:  # a resumed run adds a recording part; a run started afresh records afresh
+            stale += list(folder.glob("recording*.rrd"))
+        for path in stale + list(folder.glob(".*.tmp")):
             path.unlink(missing_ok=True)
         if resume and isinstance(previous := _read_json(folder / SPEC), dict):
             spec_doc = {**previous, "resumed": [*previous.get("resumed", []), spec_doc["provenance"]]}
