@@ -9,6 +9,7 @@ network with four outputs that acts, and is labelled, over the whole episode.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +22,9 @@ from harness.envs import fetch
 from harness.envs.fetch import Phase
 from harness.errors import InputError
 from harness.plugin import Algorithm, RunContext, eval_seed, train_seed
+from harness.telemetry import NULL_ROLLOUT
+
+Recorder = Callable[[int], Any]  # evaluation episode index -> its recorder (ctx.rollout)
 
 BEHAVIOURS = {"approach": Phase.APPROACH, "manipulate": Phase.MANIPULATE, "retract": Phase.RETRACT}
 E2E = "e2e"
@@ -151,10 +155,18 @@ class LearnedController:
         return to_action(phase, out, self.e2e)
 
 
-def evaluate(env: Any, net: ReactiveNet, heads: tuple[str, ...], seed: int, episodes: int) -> float:
-    """Success rate of the controller with `heads` learned, on the run's evaluation seeds."""
+def evaluate(env: Any, net: ReactiveNet, heads: tuple[str, ...], seed: int, episodes: int, record: Recorder | None = None) -> float:
+    """Success rate of the controller with `heads` learned, on the run's evaluation seeds.
+
+    `record(j)` gives the recorder for evaluation episode j (ctx.rollout): the recorded rollouts are
+    these same evaluation episodes, so recording adds no episode and draws from no RNG.
+    """
     controller = LearnedController(net, heads)
-    return sum(fetch.rollout(env, controller, eval_seed(seed, j)).success for j in range(episodes)) / episodes
+    successes = 0
+    for j in range(episodes):
+        with record(j) if record is not None else NULL_ROLLOUT as rec:
+            successes += fetch.rollout(env, controller, eval_seed(seed, j), record=rec).success
+    return successes / episodes
 
 
 # ---------------------------------------------------------------- training
@@ -287,7 +299,11 @@ def make_train(name: str):
         budgets = stage_budgets(config, schedule, spec.episodes)
 
         def point(stage: str, heads: tuple[str, ...], loss: float | None) -> float:
-            success = evaluate(env, net, heads, spec.seed, spec.eval_episodes)
+            def record(j: int) -> Any:
+                note = f"stage {stage}, learned heads acting: {', '.join(heads)}, eval seed {eval_seed(spec.seed, j)}"
+                return ctx.rollout(j, episode=p.episodes, env_step=p.env_steps, note=note)
+
+            success = evaluate(env, net, heads, spec.seed, spec.eval_episodes, record)
             ctx.log(episode=p.episodes, env_step=p.env_steps, stage=stage, success_rate=success, train_mse=loss)
             return success
 

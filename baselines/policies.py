@@ -34,8 +34,12 @@ def play(ctx: RunContext, controller: fetch.Controller) -> dict:
     total_return = 0.0
     used = 0  # budget used so far, in the budget's unit
     next_log = every
+    block = (0, 0)  # episodes and env steps at the start of the block the next metrics row reports
     while used < budget:
-        ep = fetch.rollout(env, controller, eval_seed(ctx.spec.seed, episodes))
+        # The first episodes of each block between metrics rows are recorded, stamped at its start.
+        seed = eval_seed(ctx.spec.seed, episodes)
+        with ctx.rollout(episodes - block[0], episode=block[0], env_step=block[1], note=f"eval seed {seed}") as rec:
+            ep = fetch.rollout(env, controller, seed, record=rec)
         episodes, steps = episodes + 1, steps + ep.steps
         successes += ep.success
         total_return += ep.ret
@@ -43,6 +47,7 @@ def play(ctx: RunContext, controller: fetch.Controller) -> dict:
         if used >= min(next_log, budget):
             ctx.log(episode=episodes, env_step=steps, success_rate=successes / episodes, return_mean=total_return / episodes)
             next_log = (used // every + 1) * every
+            block = (episodes, steps)
     env.close()
     return {"episodes": episodes, "env_steps": steps, "success_rate": successes / episodes, "return_mean": total_return / episodes}
 

@@ -12,7 +12,7 @@ import enum
 import io
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -169,14 +169,53 @@ class Episode:
     ret: float  # sum of the env's reward under its setting
 
 
-def rollout(env: gym.Env, controller: Controller, seed: int) -> Episode:
-    """Play one full episode from `env.reset(seed=seed)`."""
+def rollout(env: gym.Env, controller: Controller, seed: int, record: Any = None) -> Episode:
+    """Play one full episode from `env.reset(seed=seed)`; `record` (a `ctx.rollout(...)` recorder)
+    gets every step: it only reads, so the episode is the same recorded or not."""
     obs, _ = env.reset(seed=seed)
     controller.reset(obs)
+    recording = record is not None and record.active
+    if recording:
+        record_scene(env, record)
+        tracker = PhaseTracker()  # the phase detector the controllers use, run beside them
     ret, steps, info, done = 0.0, 0, {}, False
     while not done:
-        obs, reward, terminated, truncated, info = env.step(controller.act(obs))
+        action = controller.act(obs)
+        if recording:
+            record_state(record, tracker.update(obs), obs, action)
+        obs, reward, terminated, truncated, info = env.step(action)
         ret += float(reward)
         steps += 1
         done = terminated or truncated
-    return Episode(success=bool(info.get("is_success", 0.0)), steps=steps, ret=ret)
+        if recording:
+            record.scalar("reward", float(reward))
+            record.next()
+    success = bool(info.get("is_success", 0.0))
+    if recording:
+        record.outcome(**{"success": float(success), "return": ret})
+    return Episode(success=success, steps=steps, ret=ret)
+
+
+ACTION_NAMES = ("dx", "dy", "dz", "gripper")
+
+
+def record_scene(env: gym.Env, record: Any) -> None:
+    """The table (a box, from the model), logged once per run."""
+    import mujoco
+    import rerun as rr
+
+    model, data = env.unwrapped.model, env.unwrapped.data
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "table0")
+    geom = int(np.flatnonzero(model.geom_bodyid == body)[0])
+    box = rr.Boxes3D(centers=[data.geom_xpos[geom]], half_sizes=[model.geom_size[geom]], colors=[(150, 120, 90)], fill_mode="solid")
+    record.static("world/table", box)
+
+
+def record_state(record: Any, phase: Phase, obs: dict, action: np.ndarray) -> None:
+    """One step as seen before acting: gripper, block, goal, the active behaviour and the action."""
+    o = obs["observation"]
+    record.point3d("gripper", o[0:3], radius=0.015)
+    record.point3d("block", o[3:6], radius=0.025)
+    record.point3d("goal", obs["desired_goal"], radius=0.02, path=False)
+    record.state("behaviour", phase.name.lower())
+    record.scalars("action", action, names=ACTION_NAMES)
