@@ -10,8 +10,12 @@ import csv
 import io
 import json
 import os
+import shlex
+import shutil
+import subprocess
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from harness import registry, runner
@@ -19,6 +23,7 @@ from harness.envs import FAMILIES
 from harness.errors import InputError
 from harness.spec import RunSpec, builtin_experiments, load_experiment, parse_sets, resolve
 from harness.store import Store, atomic_write_text
+from harness.telemetry import OPTION_KEYS, recording_files, split_options
 
 SUMMARY_FIELDS = ("episodes", "env_steps", "success_rate", "progress_mean", "progress_max", "flag_rate", "wall_s")
 
@@ -67,7 +72,14 @@ def build_parser() -> Parser:
     budget.add_argument("--steps", type=positive_int)
     p.add_argument("--eval-every", type=positive_int, help="evaluation points every N budget units (default: the algorithm's)")
     p.add_argument("--eval-episodes", type=positive_int, help="episodes per evaluation point (default: the algorithm's)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override; or record_rollouts=N, record_every=K, record=false",
+    )
     p.add_argument("--results", default="results")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
 
@@ -80,6 +92,16 @@ def build_parser() -> Parser:
     p.add_argument("--address", help="a running Ray cluster (with --executor ray); default: a new local instance")
     p.add_argument("--results", default="results")
     p.add_argument("--no-run", action="store_true", help="run nothing: write the table of what the store holds")
+    p.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="record_rollouts=N, record_every=K, record=false"
+    )
+
+    p = sub.add_parser("view", help="open a run's recording, or an experiment's runs side by side, in the Rerun viewer")
+    p.add_argument("target", metavar="RUN_ID|EXPERIMENT")
+    p.add_argument("--results", default="results")
+    p.add_argument("--profile", help="only this profile's runs of the experiment (default: every profile's runs in the store)")
+    p.add_argument("--seeds", type=positive_int, help="the experiment's runs for this many seeds (default: its own)")
+    p.add_argument("--no-spawn", action="store_true", help="print the recordings' paths instead of opening the viewer")
     return parser
 
 
@@ -140,6 +162,7 @@ def describe(outcome: runner.Outcome, store: Store) -> str:
 def cmd_run(args: argparse.Namespace) -> int:
     reg = registry.load()
     env = reg.env(args.env)
+    config, record = split_options(parse_sets(args.sets))
     spec = RunSpec(
         algorithm=args.algorithm,
         env=args.env,
@@ -149,12 +172,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         steps=args.steps,
         eval_every=args.eval_every,
         eval_episodes=args.eval_episodes,
-        config=parse_sets(args.sets),
+        config=config,
     )
     resolved, _ = resolve(spec, reg)
     store = Store(args.results)
     store.check_writable()
-    outcome = runner.execute(resolved, str(store.root), args.device)
+    outcome = runner.execute(resolved, str(store.root), args.device, record)
     show(outcome, store)
     return 1 if outcome.status == "failed" else 0
 
@@ -189,6 +212,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     profile = args.profile or exp.default_profile
     if args.address and args.executor != "ray":
         raise InputError("--address names a Ray cluster: give it with --executor ray")
+    config, record = split_options(parse_sets(args.sets))
+    if config:
+        raise InputError(f"reproduce --set takes the recording options only ({', '.join(OPTION_KEYS)}), not {next(iter(config))!r}")
     specs = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # validate all before any runs
     store = Store(args.results)
     tables = store.table_dir(exp.name)
@@ -198,7 +224,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     else:
         workers = f"{args.workers} {args.executor} workers"
         print(f"{exp.name} ({profile}): {len(specs)} runs, {workers}, results in {store.root}", file=sys.stderr)
-        outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address)
+        outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address, record=record)
     for o in outcomes:
         show(o, store)
     atomic_write_text(tables / "runs.csv", runs_table(outcomes, profile))
@@ -210,7 +236,65 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 1 if count["failed"] else 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce}
+def experiment_runs(name: str, store: Store, profile: str | None, seeds: int | None) -> list[str] | None:
+    """The run ids of an experiment's specs that the store holds (every profile unless one is
+    named), or None if `name` is no experiment."""
+    try:
+        exp = load_experiment(name)
+    except InputError:
+        if name.endswith(".toml"):
+            raise
+        return None
+    reg = registry.load()
+    ids: dict[str, None] = {}
+    for prof in [profile] if profile else list(exp.profiles):
+        for spec in exp.runs(prof, seeds):
+            ids[runner.run_id(resolve(spec, reg)[0])] = None
+    found = [rid for rid in ids if store.run_dir(rid).is_dir()]
+    if not found:
+        raise InputError(f"experiment {exp.name} has no runs in {store.runs}; run `rrlbench reproduce {name}` first")
+    return found
+
+
+def viewer_command() -> list[str]:
+    """The Rerun viewer: $RRLBENCH_VIEWER if set (a command line), else the `rerun` beside this Python."""
+    if custom := os.environ.get("RRLBENCH_VIEWER"):
+        return shlex.split(custom)
+    beside = Path(sys.executable).parent / "rerun"
+    found = str(beside) if beside.exists() else shutil.which("rerun")
+    if not found:
+        raise InputError("the Rerun viewer is not installed (pip install rerun-sdk); --no-spawn prints the recordings' paths")
+    return [found]
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    store = Store(args.results)
+    target = args.target
+    is_run = store.runs.is_dir() and Path(target).name == target and not target.startswith(".") and (store.runs / target).is_dir()
+    runs = [target] if is_run else experiment_runs(target, store, args.profile, args.seeds)
+    if runs is None:
+        raise InputError(f"no run or experiment named {target!r} in {store.runs} (known experiments: {', '.join(builtin_experiments())})")
+    files = {rid: recording_files(store.run_dir(rid)) for rid in runs}
+    missing = [rid for rid, f in files.items() if not f]
+    if len(missing) == len(runs):
+        what = f"run {target} has" if is_run else f"none of the {len(runs)} runs of {target} in the store has"
+        raise InputError(f"{what} a recording (run before recordings existed, or with --set record=false)")
+    for rid in missing:
+        print(f"note: {rid}: no recording", file=sys.stderr)
+    paths = [str(p) for f in files.values() for p in f]
+    if args.no_spawn:
+        print("\n".join(paths))
+        return 0
+    command = viewer_command() + paths
+    try:
+        subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    except OSError as exc:
+        raise InputError(f"cannot start the Rerun viewer {command[0]} ({exc.strerror or exc})") from None
+    print(f"opened {len(runs) - len(missing)} recording(s) in the Rerun viewer ({command[0]})")
+    return 0
+
+
+COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce, "view": cmd_view}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
