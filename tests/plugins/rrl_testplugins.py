@@ -1,7 +1,8 @@
 """Test-only plugins, declared through a dist-info entry point as a third-party package would.
 
 `counter` needs no simulator (fast tests of the machinery); `flaky` plays the real expert but
-raises for seed 1, to show a sweep continues past a failed run.
+raises for seed 1, to show a sweep continues past a failed run; `crashy` records real expert
+rollouts at a few evaluation points, then raises in the middle of a recorded rollout.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 
 from baselines.policies import play
 from harness.envs import fetch
-from harness.plugin import Algorithm, RunContext
+from harness.plugin import Algorithm, RunContext, eval_seed
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,21 @@ def flaky(ctx: RunContext) -> dict:
     return play(ctx, fetch.expert())
 
 
+def crashy(ctx: RunContext) -> dict:
+    env = fetch.make_env(ctx.spec.reward)
+    for point in range(3):
+        successes = 0
+        for j in range(2):
+            with ctx.rollout(j, episode=point, env_step=point * 50) as rec:
+                successes += fetch.rollout(env, fetch.expert(), eval_seed(ctx.spec.seed, j), record=rec).success
+        ctx.log(episode=point, env_step=point * 50, success_rate=successes / 2)
+    with ctx.rollout(0, episode=3, env_step=150) as rec:
+        for t in range(7):
+            rec.scalar("reward", float(t))
+            rec.next()
+        raise RuntimeError("crashed in the middle of a recorded rollout")
+
+
 COUNTER = Algorithm(
     name="counter",
     envs={"fetch-pick-place": ("sparse",)},
@@ -53,4 +69,5 @@ COUNTER = Algorithm(
     default_eval_episodes=5,
     description="test-only: no simulator",
 )
+CRASHY = Algorithm(name="crashy", envs={"fetch-pick-place": ("sparse",)}, config=CounterConfig, train=crashy, default_budget=3)
 FLAKY = Algorithm(name="flaky", envs={"fetch-pick-place": ("sparse", "dense")}, config=CounterConfig, train=flaky, default_budget=3)
