@@ -104,8 +104,12 @@ def split_options(sets: dict[str, str]) -> tuple[dict[str, str], RecordOptions]:
 
 
 def blueprint(env: str, slots: int) -> Any:
-    """The layout a recording opens with: curves beside the scene, per env family."""
+    """The layout a recording opens with: curves beside the scene, per env family. (View contents
+    list every rollout slot: entity filters know `/**` but no `*` in the middle of a path.)"""
     import rerun.blueprint as rrb
+
+    def each(*names: str) -> list[str]:
+        return [f"/rollouts/r{j}/{name}" for j in range(slots) for name in names]
 
     headline = {"fetch-pick-place": ["/metrics/success_rate"], "mario-1-1": ["/metrics/progress_mean", "/metrics/progress_max"]}
     first = headline.get(env, ["/metrics/**"])
@@ -122,8 +126,8 @@ def blueprint(env: str, slots: int) -> Any:
         scene = rrb.Vertical(
             rrb.Spatial3DView(name="gripper, block and goal", origin="/world"),
             rrb.Horizontal(
-                rrb.StateTimelineView(name="behaviour", origin="/rollouts", contents="/rollouts/*/behaviour"),
-                rrb.TimeSeriesView(name="action (dx, dy, dz, gripper)", origin="/rollouts", contents="/rollouts/*/action"),
+                rrb.StateTimelineView(name="behaviour", origin="/rollouts", contents=each("behaviour")),
+                rrb.TimeSeriesView(name="action (dx, dy, dz, gripper)", origin="/rollouts", contents=each("action")),
             ),
             row_shares=[3, 2],
         )
@@ -139,8 +143,9 @@ def blueprint(env: str, slots: int) -> Any:
         scene = rrb.Vertical(
             rrb.Tabs(*screens, name="rollouts"),
             rrb.Horizontal(
-                rrb.TimeSeriesView(name="x position, progress", origin="/rollouts", contents=["/rollouts/*/x_pos", "/rollouts/*/progress"]),
-                rrb.TimeSeriesView(name="reward", origin="/rollouts", contents=["/rollouts/*/reward_ext", "/rollouts/*/reward_int"]),
+                rrb.TimeSeriesView(name="x position", origin="/rollouts", contents=each("x_pos")),
+                rrb.TimeSeriesView(name="progress", origin="/rollouts", contents=each("progress")),
+                rrb.TimeSeriesView(name="extrinsic and intrinsic reward", origin="/rollouts", contents=each("reward_ext", "reward_int")),
             ),
             row_shares=[3, 2],
         )
@@ -394,9 +399,9 @@ class Recording:
     def __init__(self, run_dir: Path, run_id: str, env: str, options: RecordOptions, frame: int = 0) -> None:
         import rerun as rr
 
+        start = time.perf_counter()
         self.options = options
         self.frame = frame  # rollout_frame of the next recorded step; carried over by checkpoints
-        self.busy_s = 0.0  # time spent in this logger (the benchmark's direct measure of its cost)
         self.static_paths: set[str] = set()
         self.open_rollout: Rollout | None = None
         existing = recording_files(run_dir)
@@ -407,6 +412,7 @@ class Recording:
         self.stream.save(self.path, default_blueprint=blueprint(env, options.rollouts))
         self.stream.send_recording_name(run_id)
         self.static("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
+        self.busy_s = time.perf_counter() - start  # time spent in this logger: the benchmark's direct measure of its cost
 
     def static(self, path: str, archetype: Any) -> None:
         if path not in self.static_paths:
@@ -450,5 +456,7 @@ class Recording:
         """Send what is left and write the file's footer (a run that raised ends here too)."""
         if self.open_rollout is not None:
             self.open_rollout.close()
+        start = time.perf_counter()
         self.stream.flush()
         self.stream.disconnect()
+        self.busy_s += time.perf_counter() - start

@@ -23,7 +23,7 @@ from harness.envs import fetch
 from harness.plugin import eval_seed
 from harness.spec import RunSpec, load_experiment, resolve, run_id
 from harness.store import Store
-from harness.telemetry import RecordOptions, recording_files
+from harness.telemetry import Recording, RecordOptions, recording_files
 
 RERUN = str(Path(sys.executable).parent / "rerun")
 REPO = Path(__file__).resolve().parents[1]
@@ -48,6 +48,34 @@ def read(*paths: Path) -> dict[str, list[dict]]:
             for i in range(chunk.num_rows):
                 rows[chunk.entity_path].append({k: v[i] for k, v in batch.items()})
     return rows
+
+
+def layout(path: Path) -> tuple[dict[str, tuple[str, list[str]]], str]:
+    """The recording's blueprint: view name -> (origin, content queries), and the time panel's timeline."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    rows = {c.entity_path: c.to_record_batch().to_pydict() for c in reader.stream(store=store)}
+    views = {}
+    for entity, row in rows.items():
+        if entity.startswith("/view/") and "ViewBlueprint:display_name" in row:
+            queries = rows.get(f"{entity}/ViewContents", {}).get("ViewContents:query", [["$origin/**"]])[0]
+            views[row["ViewBlueprint:display_name"][0][0]] = (row["ViewBlueprint:space_origin"][0][0], queries)
+    return views, rows["/time_panel"]["TimePanelBlueprint:timeline"][0][0]
+
+
+def check_layout(path: Path, data: dict[str, list[dict]], views: set[str]) -> None:
+    """Every view the blueprint names exists, and each of its queries selects logged entities."""
+    shown, timeline = layout(path)
+    assert set(shown) == views and timeline == "rollout_frame"
+    for name, (origin, queries) in shown.items():
+        for query in queries:
+            rule = query.removeprefix("+ ").replace("$origin", origin)
+            if rule.startswith("- "):
+                continue
+            prefix = rule.removesuffix("/**")
+            assert any(e == prefix or e.startswith(prefix + "/") for e in data), (name, query)
 
 
 def scalar(row: dict) -> float:
@@ -93,7 +121,8 @@ def test_recording_verifies_and_names_what_it_holds(recorded):
 
     (entry,) = RrdReader(folder / "recording.rrd").recordings()
     assert (entry.application_id, entry.recording_id) == ("rrlbench-fetch-pick-place", folder.name)
-    assert RrdReader(folder / "recording.rrd").blueprints(), "the recording carries its layout"
+    views = {"learning curve", "other metrics", "gripper, block and goal", "behaviour", "action (dx, dy, dz, gripper)"}
+    check_layout(folder / "recording.rrd", data, views)
 
 
 def test_metric_curves_match_metrics_csv(recorded):
@@ -315,3 +344,40 @@ def test_view_bad_input_is_one_sentence_exit_2(counter_store, target, message):
     assert out.returncode == 2, (out.stdout, out.stderr)
     assert message in out.stderr and out.stderr.count("\n") == 1 and "Traceback" not in out.stderr
     assert out.stdout == "" and tree_digest(res) == before
+
+
+def test_generic_rollout_api_records_images_and_scalars_as_a_mario_plugin_would(tmp_path):
+    """The calls a Mario plugin makes (no emulator needed): the frames the agent saw, the screen,
+    per-step scalars; and the mario blueprint."""
+    rng = np.random.default_rng(0)
+    rec = Recording(tmp_path, "a3c_mario-1-1_dense_s0_000000000000", "mario-1-1", RecordOptions(rollouts=1))
+    stacks = rng.integers(0, 256, (5, 4, 84, 84), dtype=np.uint8)
+    x_pos = [40.0, 52.0, 61.0, 75.0, 80.0]
+    with rec.rollout(0, point=0, episode=0, env_step=0, note="eval seed 1") as r:
+        assert r.active and not rec.rollout(1, point=0, episode=0, env_step=0).active
+        for t in range(5):
+            r.image_stack("frames", stacks[t])
+            r.image("screen", rng.integers(0, 256, (240, 256, 3), dtype=np.uint8), jpeg_quality=80)
+            r.scalar("x_pos", x_pos[t])
+            r.scalar("progress", (x_pos[t] - 40) / 3226)
+            r.scalar("reward_ext", 0.1 * t)
+            r.scalar("reward_int", 0.01 * t)
+            r.next()
+        r.outcome(flag=0.0)
+    rec.row({"episode": 0, "env_step": 0, "wall_s": 1.0, "progress_mean": 0.5, "progress_max": 0.6, "flag_rate": 0.0})
+    rec.close()
+    path = tmp_path / "recording.rrd"
+    assert verify(path).returncode == 0
+    data = read(path)
+    assert [scalar(r) for r in data["/rollouts/r0/x_pos"]] == x_pos
+    assert [r["rollout_step"] for r in data["/rollouts/r0/reward_int"]] == list(range(5))
+    frames = data["/rollouts/r0/frames"]
+    assert len(frames) == 5 and "Image:buffer" in frames[0]
+    assert np.array_equal(
+        np.frombuffer(bytes(frames[2]["Image:buffer"][0]), np.uint8).reshape(84, 4 * 84), np.concatenate(list(stacks[2]), axis=1)
+    )
+    screens = data["/rollouts/r0/screen"]
+    assert len(screens) == 5 and screens[0]["EncodedImage:media_type"] == ["image/jpeg"]
+    assert [scalar(r) for r in data["/metrics/progress_mean"]] == [0.5]
+    views = {"learning curve", "other metrics", "r0 screen", "r0 frames the agent saw", "x position", "progress"}
+    check_layout(path, data, views | {"extrinsic and intrinsic reward"})

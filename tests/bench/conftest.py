@@ -20,6 +20,8 @@ RATIOS = [
     ("Fetch sweep (runs/s), 2 Ray workers / 1", "sweep_ray_2", "sweep_ray_1"),
     ("Fetch sweep (runs/s), Ray / local, 1 worker", "sweep_ray_1", "sweep_local_1"),
     ("Fetch sweep (runs/s), Ray / local, 2 workers", "sweep_ray_2", "sweep_local_2"),
+    ("BC run, default recording / none (median pair, wall time)", "bc_run_recorded_wall", "bc_run_unrecorded_wall"),
+    ("BC run, default recording / none (median pair, CPU time)", "bc_run_recorded_cpu", "bc_run_unrecorded_cpu"),
 ]
 
 
@@ -40,6 +42,8 @@ def pytest_terminal_summary(terminalreporter) -> None:
     tr.write_line(f"{'what':<62} {'rate/s':>9} {'base/s':>9} {'ratio':>6}")
     for what, num, den, ratio in rows:
         tr.write_line(f"{what:<62} {num:>9.3g} {den:>9.3g} {ratio:>6.2f}")
+    if "logger_share_pct" in RATES:
+        tr.write_line(f"time inside the recording logger: {RATES['logger_share_pct']:.2f}% of the recorded BC run's wall time")
     if path := os.environ.get("RRLBENCH_RATIOS_JSON"):
         with open(path, "w") as f:
             json.dump([{"what": w, "rate": n, "base_rate": d, "ratio": r} for w, n, d, r in rows], f, indent=2)
