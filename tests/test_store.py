@@ -29,7 +29,7 @@ def test_finished_run_is_skipped_and_unfinished_is_rerun(tmp_path, test_plugins)
     first = runner.execute(spec, str(tmp_path))
     assert first.status == "done"
     folder = Store(tmp_path).run_dir(first.run_id)
-    assert sorted(p.name for p in folder.iterdir()) == ["metrics.csv", "spec.json", "summary.json"]
+    assert sorted(p.name for p in folder.iterdir()) == ["metrics.csv", "recording.rrd", "spec.json", "summary.json"]
     before = {p.name: p.read_bytes() for p in folder.iterdir()}
     again = runner.execute(spec, str(tmp_path))
     assert again.status == "skipped" and again.summary == first.summary
