@@ -32,6 +32,7 @@ from torch.nn import functional as F
 from harness.envs import mario
 from harness.errors import InputError
 from harness.plugin import Algorithm, RunContext, eval_seed
+from harness.telemetry import NULL_ROLLOUT
 
 POLL_S = 0.25  # how often the evaluation worker looks at the training workers' health
 
@@ -319,9 +320,14 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
 # ---------------------------------------------------------------- evaluation worker
 
 
-def evaluate(problem: Problem, env: Any, state: dict[str, Any], seed: int, episodes: int) -> dict[str, float]:
+def evaluate(
+    problem: Problem, env: Any, state: dict[str, Any], seed: int, episodes: int, record: Callable[[int], Any] | None = None
+) -> dict[str, float]:
     """Play `episodes` episodes with actions sampled from the policy (the emulator is
-    deterministic, so a greedy policy would play one episode `episodes` times)."""
+    deterministic, so a greedy policy would play one episode `episodes` times).
+
+    `record(e)` (ctx.rollout) gives episode e's recorder: it only reads (frames, screen, info,
+    rewards), so the sampled actions, from their own generator, are the same recorded or not."""
     dev = problem.device
     model = problem.make_model().to(dev)
     model.load_state_dict(state["model"])
@@ -332,22 +338,44 @@ def evaluate(problem: Problem, env: Any, state: dict[str, Any], seed: int, episo
     with torch.inference_mode():
         for e in range(episodes):
             gen = torch.Generator().manual_seed(seed * 1_000 + e)
-            obs, _ = env.reset()
-            state, steps, ret, r_int, done = model.initial_state(), 0, 0.0, 0.0, False
-            while not done:
-                x = frames(obs, dev)
-                logits, _, state = model(x, state)
-                action = int(torch.multinomial(F.softmax(logits, -1).cpu(), 1, generator=gen).item())
-                obs, reward, terminated, truncated, info = env.step(action)
-                if bonus is not None:
-                    r_int += float(bonus.rewards(x, frames(obs, dev), torch.tensor([action], device=dev)).sum())
-                steps, ret, done = steps + 1, ret + float(reward), terminated or truncated
-            played.append(mario.finished(info, steps, ret))
+            with record(e) if record is not None else NULL_ROLLOUT as rec:
+                obs, _ = env.reset()
+                state, steps, ret, r_int, done = model.initial_state(), 0, 0.0, 0.0, False
+                while not done:
+                    x = frames(obs, dev)
+                    logits, _, state = model(x, state)
+                    action = int(torch.multinomial(F.softmax(logits, -1).cpu(), 1, generator=gen).item())
+                    if rec.active and rec.slot == 0:  # images of the first recorded episode only (size, time)
+                        rec.image_stack("frames", obs, jpeg_quality=RECORD_JPEG)  # what the agent saw to choose
+                        rec.image("screen", mario.screen(env), jpeg_quality=RECORD_JPEG)  # the screen it came from
+                    obs, reward, terminated, truncated, info = env.step(action)
+                    step_int = 0.0
+                    if bonus is not None:
+                        step_int = float(bonus.rewards(x, frames(obs, dev), torch.tensor([action], device=dev)).sum())
+                        r_int += step_int
+                    steps, ret, done = steps + 1, ret + float(reward), terminated or truncated
+                    if rec.active:
+                        record_step(rec, info, action, float(reward), step_int)
+                played.append(mario.finished(info, steps, ret))
+                rec.outcome(progress_max=played[-1].progress, flag=float(played[-1].flag), return_ext=ret, return_int=r_int)
             intrinsic.append(r_int)
     figures = mario.summarise(played)
     if bonus is not None:
         figures["return_int"] = float(np.mean(intrinsic))
     return figures
+
+
+RECORD_JPEG = 80  # recorded images: the screen about 20 KB instead of 184 KB raw
+
+
+def record_step(rec: Any, info: dict, action: int, reward_ext: float, reward_int: float) -> None:
+    """One evaluation step's figures in the recording (after the step: where it got to)."""
+    rec.scalar("x_pos", info["x_pos"])
+    rec.scalar("progress", info["progress"])
+    rec.scalar("reward_ext", reward_ext)
+    rec.scalar("reward_int", reward_int)
+    rec.scalar("action", action)
+    rec.next()
 
 
 def _means(rows: list[dict[str, float]]) -> dict[str, float]:
@@ -448,7 +476,11 @@ def train_with(ctx: RunContext, problem: Problem) -> dict[str, Any]:
     point = 0
     state: dict[str, Any] = {}
     for steps, episodes, state, train in hogwild(ctx, problem):
-        figures = evaluate(problem, env, state, eval_seed(ctx.spec.seed, point), ctx.spec.eval_episodes or 1)
+
+        def record(e: int, steps: int = steps, episodes: int = episodes) -> Any:
+            return ctx.rollout(e, episode=episodes, env_step=steps, note=f"evaluation episode {e}, actions sampled from the policy")
+
+        figures = evaluate(problem, env, state, eval_seed(ctx.spec.seed, point), ctx.spec.eval_episodes or 1, record)
         ctx.log(episode=episodes, env_step=steps, **figures, **train)
         point += 1
     env.close()

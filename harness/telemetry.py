@@ -131,17 +131,13 @@ def blueprint(env: str, slots: int) -> Any:
             ),
             row_shares=[3, 2],
         )
-    elif env == "mario-1-1":
-        screens = [
-            rrb.Horizontal(
-                rrb.Spatial2DView(name=f"r{j} screen", origin=f"/rollouts/r{j}/screen"),
-                rrb.Spatial2DView(name=f"r{j} frames the agent saw", origin=f"/rollouts/r{j}/frames"),
-                column_shares=[1, 1],
-            )
-            for j in range(slots)
-        ]
+    elif env == "mario-1-1":  # images of the first recorded episode (r0); figures of every one
         scene = rrb.Vertical(
-            rrb.Tabs(*screens, name="rollouts"),
+            rrb.Horizontal(
+                rrb.Spatial2DView(name="r0 screen", origin="/rollouts/r0/screen"),
+                rrb.Spatial2DView(name="r0 frames the agent saw", origin="/rollouts/r0/frames"),
+                column_shares=[1, 1],
+            ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(name="x position", origin="/rollouts", contents=each("x_pos")),
                 rrb.TimeSeriesView(name="progress", origin="/rollouts", contents=each("progress")),
@@ -166,6 +162,7 @@ class NullRollout:
     """What `ctx.rollout(...)` returns when this episode is not recorded: every call does nothing."""
 
     active = False
+    slot = -1
 
     def __enter__(self) -> NullRollout:
         return self

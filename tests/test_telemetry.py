@@ -75,6 +75,9 @@ def check_layout(path: Path, data: dict[str, list[dict]], views: set[str]) -> No
             if rule.startswith("- "):
                 continue
             prefix = rule.removesuffix("/**")
+            slot = re.match(r"/rollouts/r\d+/", prefix)
+            if slot and not any(e.startswith(slot.group()) for e in data):
+                continue  # a slot this run did not fill (fewer evaluation episodes than record_rollouts)
             assert any(e == prefix or e.startswith(prefix + "/") for e in data), (name, query)
 
 
@@ -381,3 +384,27 @@ def test_generic_rollout_api_records_images_and_scalars_as_a_mario_plugin_would(
     assert [scalar(r) for r in data["/metrics/progress_mean"]] == [0.5]
     views = {"learning curve", "other metrics", "r0 screen", "r0 frames the agent saw", "x position", "progress"}
     check_layout(path, data, views | {"extrinsic and intrinsic reward"})
+
+
+def test_a3c_icm_evaluation_records_frames_screen_and_figures(tmp_path):
+    """The Mario side through the real plugin: one worker, 100 steps, one evaluation episode per
+    point, so each point's recorded rollout is its whole evaluation."""
+    args = ["run", "a3c-icm", "--env", "mario-1-1", "--reward", "dense", "--steps", "100", "--eval-every", "100"]
+    args += ["--eval-episodes", "1", "--set", "workers=1", "--set", "n_steps=20", "--set", "stall_steps=30", "--results", str(tmp_path)]
+    out = cli(*args)
+    assert out.returncode == 0, out.stderr
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert verify(folder / "recording.rrd").returncode == 0
+    data = read(folder / "recording.rrd")
+    rows = metrics(folder)
+    assert [r["env_step"] for r in data["/rollouts/r0/info"]] == [int(r["env_step"]) for r in rows] == [0, 100]
+    for name in ("progress_max", "return_int"):
+        assert [scalar(r) for r in data[f"/rollouts/r0/{name}"]] == pytest.approx([float(r[name]) for r in rows])
+    steps = len(data["/rollouts/r0/x_pos"])
+    assert steps == len(data["/rollouts/r0/screen"]) == len(data["/rollouts/r0/frames"]) == len(data["/rollouts/r0/reward_int"])
+    for row in rows:  # the best progress of each recorded step sequence is the point's progress_max
+        progress = [scalar(r) for r in data["/rollouts/r0/progress"] if r["env_step"] == int(row["env_step"])]
+        assert max(progress) == pytest.approx(float(row["progress_max"]))
+    assert data["/rollouts/r0/screen"][0]["EncodedImage:media_type"] == ["image/jpeg"]
+    views = {"learning curve", "other metrics", "r0 screen", "r0 frames the agent saw", "x position", "progress"}
+    check_layout(folder / "recording.rrd", data, views | {"extrinsic and intrinsic reward"})
