@@ -17,6 +17,7 @@ import csv
 import io
 import itertools
 import math
+import numbers
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -432,7 +433,7 @@ class Recording:
         for key, value in row.items():
             if key in ("episode", "env_step") or value is None or value == "":
                 continue
-            if isinstance(value, bool) or isinstance(value, (int, float)) and math.isfinite(value):
+            if isinstance(value, numbers.Real) and math.isfinite(value):  # bools and numpy numbers too
                 self.log_at(f"metrics/{key}", rr.Scalars(float(value)), times)
             elif isinstance(value, str):
                 self.log_at(f"metrics/{key}", rr.TextLog(f"{key}: {value}"), times)
