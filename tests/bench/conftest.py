@@ -22,6 +22,9 @@ RATIOS = [
     ("Fetch sweep (runs/s), 2 Ray workers / 1", "sweep_ray_2", "sweep_ray_1", ""),
     ("Fetch sweep (runs/s), Ray / local, 1 worker", "sweep_ray_1", "sweep_local_1", ""),
     ("Fetch sweep (runs/s), Ray / local, 2 workers", "sweep_ray_2", "sweep_local_2", ""),
+    # recorded / unrecorded throughput >= 0.95 is a recording cost of at most 5% of run time
+    ("BC run, default recording / none (median pair, wall time)", "bc_run_recorded_wall", "bc_run_unrecorded_wall", ">= 0.95"),
+    ("BC run, default recording / none (median pair, CPU time)", "bc_run_recorded_cpu", "bc_run_unrecorded_cpu", ">= 0.95"),
 ]
 
 
@@ -49,6 +52,8 @@ def pytest_terminal_summary(terminalreporter) -> None:
     tr.write_line(f"{'what':<70} {'rate/s':>9} {'base/s':>9} {'ratio':>6} {'goal':>7} {'met':>4}")
     for what, num, den, ratio, goal in rows:
         tr.write_line(f"{what:<70} {num:>9.3g} {den:>9.3g} {ratio:>6.2f} {goal:>7} {_goal_met(ratio, goal):>4}")
+    if "logger_share_pct" in RATES:
+        tr.write_line(f"time inside the recording logger: {RATES['logger_share_pct']:.2f}% of the recorded BC run's wall time")
     if path := os.environ.get("RRLBENCH_RATIOS_JSON"):
         records = [{"what": w, "rate": n, "base_rate": d, "ratio": r, "goal": g, "met": _goal_met(r, g)} for w, n, d, r, g in rows]
         with open(path, "w") as f:

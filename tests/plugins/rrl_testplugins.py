@@ -2,7 +2,8 @@
 
 `counter` needs no simulator (fast tests of the machinery); `flaky` plays the real expert but
 raises for seed 1, to show a sweep continues past a failed run; `a3c-faulty` is real A3C on Mario
-whose worker `fault_rank` raises or kills itself after `fault_after` agent steps.
+whose worker `fault_rank` raises or kills itself after `fault_after` agent steps; `crashy` records
+real expert rollouts at a few evaluation points, then raises in the middle of a recorded rollout.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from algorithms import a3c
 from baselines.policies import play
 from harness.envs import fetch
-from harness.plugin import Algorithm, RunContext
+from harness.plugin import Algorithm, RunContext, eval_seed
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,21 @@ def flaky(ctx: RunContext) -> dict:
     return play(ctx, fetch.expert())
 
 
+def crashy(ctx: RunContext) -> dict:
+    env = fetch.make_env(ctx.spec.reward)
+    for point in range(3):
+        successes = 0
+        for j in range(2):
+            with ctx.rollout(j, episode=point, env_step=point * 50) as rec:
+                successes += fetch.rollout(env, fetch.expert(), eval_seed(ctx.spec.seed, j), record=rec).success
+        ctx.log(episode=point, env_step=point * 50, success_rate=successes / 2)
+    with ctx.rollout(0, episode=3, env_step=150) as rec:
+        for t in range(7):
+            rec.scalar("reward", float(t))
+            rec.next()
+        raise RuntimeError("crashed in the middle of a recorded rollout")
+
+
 COUNTER = Algorithm(
     name="counter",
     envs={"fetch-pick-place": ("sparse",)},
@@ -59,6 +75,7 @@ COUNTER = Algorithm(
     default_eval_episodes=5,
     description="test-only: no simulator",
 )
+CRASHY = Algorithm(name="crashy", envs={"fetch-pick-place": ("sparse",)}, config=CounterConfig, train=crashy, default_budget=3)
 FLAKY = Algorithm(name="flaky", envs={"fetch-pick-place": ("sparse", "dense")}, config=CounterConfig, train=flaky, default_budget=3)
 
 
