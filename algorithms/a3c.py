@@ -436,10 +436,11 @@ def hogwild(ctx: RunContext, problem: Problem) -> Iterator[tuple[int, int, dict[
         mpctx.Process(target=worker, args=(r, spec.seed, problem, shared, budget, every, os.getpid()), name=f"a3c-worker-{r}", daemon=True)
         for r in range(config.workers)
     ]
+    initial = snapshot(model, bonus)  # before any worker can update the shared weights
     for p in procs:
         p.start()
     try:
-        yield 0, 0, weights(snapshot(model, bonus)), {}
+        yield 0, 0, weights(initial), {}
         episodes: list[dict[str, Any]] = []
         losses: list[dict[str, float]] = []
         finished, last = 0, 0
