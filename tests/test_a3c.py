@@ -15,8 +15,8 @@ import torch
 import torch.multiprocessing as mp
 
 from algorithms import a3c, icm
+from conftest import CLOCK, cli
 from harness.envs import mario
-from tests.conftest import CLOCK, cli
 
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 SMALL = ["--eval-every", "100", "--eval-episodes", "1", "--set", "n_steps=20", "--set", "stall_steps=40"]
