@@ -7,13 +7,24 @@ which frozen behaviour to fire when, by reinforcement learning on the env's own 
   `bc-separate-freeze` run, loaded frozen (never in an optimiser); `behaviours=PATH` names its
   checkpoint.pt or run folder, or, left empty, the run trains them first into `RUN/behaviours/`
   (a bc-separate-freeze run at the `bc_*` budgets, deterministic from the seed);
-- sequencer: every `decide_every` env steps it sees the frozen features of the 28-value policy input
-  (the representation the behaviours act on) and its own previous choice, and its LSTM picks one of
-  the three behaviours; that head moves the gripper and the gripper command follows the chosen
-  behaviour (fetch.GRIPPER); there is no fourth "hold" choice (the author's sequencer had three too);
-- reward: the env's reward under the spec's setting (sparse: -1/0 a step; dense: minus the block's
-  distance to the goal), averaged over the decision's env steps so its scale does not depend on
-  `decide_every`;
+- sequencer: at each decision it sees the frozen features of the 28-value policy input (the
+  representation the behaviours act on) and its own previous choice, and its LSTM picks one of the
+  three behaviours; that head moves the gripper and the gripper command follows the chosen behaviour
+  (fetch.GRIPPER);
+- when it decides (`decide`):
+  - `events` (default, the author's `LSTM/dense_reward.py` and `LSTM/no_rewards.py`): three decisions
+    an episode, at its start and at the scripted phase detector's approach-exit and manipulate-exit
+    events (fetch.phase_done); the chosen behaviour runs until the next event or the episode's end,
+    and after the retract-exit event a scripted hold (no motion, gripper closed) runs to the end. So
+    the "when" comes from the scripted detector and the network learns only "which". A decision
+    whose phase would start after the episode ended runs no steps (the author's code makes it too).
+    Reward per decision, the author's: `dense` +1 when that decision's phase reaches its exit before
+    the episode ends, -1 otherwise, and for the third +1 on success, -1 otherwise; `sparse` -1, -1,
+    then +10 on success, -1 otherwise. The env's own reward is not used;
+  - `every`: a decision every `decide_every` env steps, rewarded with the env's reward under the
+    spec's setting (sparse: -1/0 a step; dense: minus the block's distance to the goal) averaged over
+    the decision's steps; no hold, no phase detector: the network must learn "when" too (it did not,
+    at 800 episodes: it settled on always-retract);
 - training: the Hogwild advantage actor-critic of algorithms/a3c.py (shared Adam, GAE, entropy bonus,
   the same workers, counter, snapshots and failure handling), through an `a3c.Problem` whose env is
   the sequencer's view of Fetch; nothing of the loop is copied here.
@@ -45,16 +56,24 @@ from harness.store import atomic_write_text
 
 SOURCE = "bc-separate-freeze"  # the algorithm whose learned, frozen behaviours the cortex sequences
 CHOICES = ("approach", "manipulate", "retract")  # action index -> behaviour
-LETTERS = "AMR"
 PHASES = tuple(reactive_bc.BEHAVIOURS[c] for c in CHOICES)
 SEQUENCES = "sequences.json"
+HOLD = len(CHOICES)  # trace code of the scripted hold after the retract-exit event (events mode)
+NAMES = (*CHOICES, "hold")
+LETTERS = "AMRH"
+DECIDE = ("events", "every")
+EVENT_REWARDS = {  # events mode, per decision: (phase exit reached, not reached) for the first two, (success, failure) for the third
+    "dense": ((1.0, -1.0), (1.0, -1.0), (1.0, -1.0)),
+    "sparse": ((-1.0, -1.0), (-1.0, -1.0), (10.0, -1.0)),
+}
 
 
 @dataclass(frozen=True)
 class CortexConfig:
     behaviours: str = ""  # a bc-separate-freeze checkpoint.pt or run folder; empty: train them first in this run
     behaviour_hidden: int = 128  # the behaviours' feature width (checked against the checkpoint)
-    decide_every: int = 5  # env steps per decision (it must divide the 50-step episode)
+    decide: str = "events"  # "events": at the scripted phase exits, the author's rewards; "every": every decide_every steps, env reward
+    decide_every: int = 5  # env steps per decision in "every" mode (it must divide the 50-step episode)
     lstm: int = 32  # the author's sequencer: LSTMCell(128, 32)
     # The A3C machinery's settings (algorithms/a3c.py), per decision.
     workers: int = 2
@@ -63,7 +82,7 @@ class CortexConfig:
     gae_lambda: float = 1.0
     entropy_coef: float = 0.01
     value_coef: float = 0.5
-    n_steps: int = 10  # decisions per update (10 = one whole episode at decide_every=5)
+    n_steps: int = 10  # decisions per update (one whole episode in either mode: 3 events, or 10 at decide_every=5)
     max_grad_norm: float = 40.0
     # Behaviours trained in this run when `behaviours` is empty: bc-separate-freeze at these budgets.
     bc_approach_episodes: int = 400
@@ -74,7 +93,13 @@ class CortexConfig:
 
 
 def decisions_per_episode(config: CortexConfig) -> int:
-    return fetch.EPISODE_STEPS // config.decide_every
+    """Constant in both modes, so the shared counter (decisions) measures episodes too."""
+    return len(CHOICES) if config.decide == "events" else fetch.EPISODE_STEPS // config.decide_every
+
+
+def env_steps(decisions: int, config: CortexConfig) -> int:
+    """Env steps behind a count of decisions (every episode runs its 50 steps in either mode)."""
+    return decisions * fetch.EPISODE_STEPS // decisions_per_episode(config)
 
 
 # ---------------------------------------------------------------- frozen behaviours
@@ -106,26 +131,32 @@ def file_sha256(path: Path) -> str:
 
 
 class SequencerEnv:
-    """FetchPickAndPlace as the sequencer sees it: action i fires behaviour CHOICES[i] for
-    `decide_every` env steps; the observation is the behaviours' frozen features of the policy input
-    and the previous choice (one-hot).
+    """FetchPickAndPlace as the sequencer sees it: action i fires behaviour CHOICES[i] until the next
+    decision (`decide`: the next scripted phase-exit event, or `decide_every` env steps); the
+    observation is the behaviours' frozen features of the policy input and the previous choice (one-hot).
 
     Training resets follow the A3C worker: its first `reset(seed=rank)` starts that worker's stream of
     training episodes, train_seed(run seed, rank + workers * k), disjoint from the evaluation seeds.
-    `trace` is the behaviour chosen at every env step of the current episode, `phases` what the
-    scripted phase detector says at those steps (for comparison only: it steers nothing).
+    `trace` is the behaviour run at every env step of the current episode (HOLD for the scripted
+    hold), `phases` what the scripted phase detector says at those steps.
     """
 
-    def __init__(self, reward: str, net: reactive_bc.ReactiveNet, decide_every: int, run_seed: int, workers: int) -> None:
+    def __init__(
+        self, reward: str, net: reactive_bc.ReactiveNet, decide_every: int, run_seed: int, workers: int, decide: str = "events"
+    ) -> None:
         self.env = fetch.make_env(reward)
-        self.net, self.decide_every = net, decide_every
+        self.reward = reward
+        self.net, self.decide_every, self.decide = net, decide_every, decide
         self.run_seed, self.workers = run_seed, workers
         self.stream, self.k = 0, 0
         self.tracker = fetch.PhaseTracker()
         self.trace: list[int] = []
         self.phases: list[int] = []
         self.obs: dict = {}
+        self.info: dict = {}
         self.prev = -1
+        self.decision = 0  # decisions made in this episode
+        self.over = False  # the env's episode has ended (events mode may still owe decisions)
         self.ret = 0.0  # the env's reward summed over the current episode
 
     @property
@@ -145,6 +176,7 @@ class SequencerEnv:
         self.obs, info = self.env.reset(seed=seed)
         self.tracker.reset()
         self.trace, self.phases, self.prev, self.ret = [], [], -1, 0.0
+        self.decision, self.over, self.info = 0, False, {}
         return self._view(), info
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -155,37 +187,64 @@ class SequencerEnv:
         return self.begin(train_seed(self.run_seed, episode))
 
     def motion(self, choice: int, obs: dict) -> np.ndarray:
-        """The env action of behaviour `choice` in this state: its frozen head's (x, y, z) and its gripper command."""
+        """The env action of behaviour `choice` in this state: its frozen head's (x, y, z) and its gripper
+        command; HOLD: no motion, gripper closed (the author's scripted hold)."""
+        if choice == HOLD:
+            return reactive_bc.to_action(Phase.HOLD, np.zeros(3, dtype=np.float32), e2e=False)
         with torch.inference_mode():
             xyz = self.net(torch.from_numpy(fetch.policy_input(obs)), CHOICES[choice]).numpy()
         return reactive_bc.to_action(PHASES[choice], xyz, e2e=False)
 
+    def _env_step(self, choice: int) -> float:
+        """One env step with behaviour `choice`; the env's reward."""
+        self.trace.append(choice)
+        self.phases.append(int(self.tracker.update(self.obs)))
+        self.obs, reward, terminated, truncated, self.info = self.env.step(self.motion(choice, self.obs))
+        self.ret += float(reward)
+        self.over = bool(terminated or truncated)
+        return float(reward)
+
     def step(self, choice: int) -> tuple[np.ndarray, float, bool, bool, dict]:
-        total, n, terminated, truncated, info = 0.0, 0, False, False, {}
-        for _ in range(self.decide_every):
-            self.trace.append(choice)
-            self.phases.append(int(self.tracker.update(self.obs)))
-            self.obs, reward, terminated, truncated, info = self.env.step(self.motion(choice, self.obs))
-            total, n = total + float(reward), n + 1
-            if terminated or truncated:
-                break
-        self.ret += total
+        reward, done = self._step_events(choice) if self.decide == "events" else self._step_every(choice)
         self.prev = choice
-        return self._view(), total / n, terminated, truncated, info
+        self.decision += 1
+        return self._view(), reward, done, False, self.info
+
+    def _step_every(self, choice: int) -> tuple[float, bool]:
+        total, n = 0.0, 0
+        while n < self.decide_every and not self.over:
+            total, n = total + self._env_step(choice), n + 1
+        return total / n, self.over
+
+    def _step_events(self, choice: int) -> tuple[float, bool]:
+        """Decision k covers scripted phase k: `choice` runs until that phase's exit condition holds or
+        the episode ends; the third also runs the scripted hold to the end. The author's reward."""
+        phase = PHASES[self.decision]
+        started = not self.over
+        while not self.over and not fetch.phase_done(phase, self.obs):
+            self._env_step(choice)
+        reached = started and fetch.phase_done(phase, self.obs)
+        last = self.decision == len(CHOICES) - 1
+        if last:
+            while not self.over:
+                self._env_step(HOLD)
+            reached = bool(self.info.get("is_success", 0.0))
+        hit, miss = EVENT_REWARDS[self.reward][self.decision]
+        return (hit if reached else miss), last
 
     def close(self) -> None:
         self.env.close()
 
 
 def agreement(trace: list[int], phases: list[int]) -> float:
-    """Share of steps where the chosen behaviour is the one the hand-coded switching would fire
-    (its final hold phase counts as retract: the retract head holds the block at the goal)."""
-    scripted = [min(p, Phase.RETRACT) for p in phases]
-    return float(np.mean([PHASES[c] == p for c, p in zip(trace, scripted, strict=True)])) if trace else 0.0
+    """Share of steps where the behaviour run is the one the hand-coded switching would fire (a
+    retract choice in its final hold phase counts as agreeing: the retract head holds the block at the goal)."""
+    ran = [PHASES[c] if c < HOLD else Phase.HOLD for c in trace]
+    return float(np.mean([r == p or (r == Phase.RETRACT and p == Phase.HOLD) for r, p in zip(ran, phases, strict=True)])) if trace else 0.0
 
 
 def run_length(trace: list[int]) -> str:
-    """A compact sequence: 'A12 M5 R33' (letter of the behaviour, consecutive env steps)."""
+    """A compact sequence: 'A12 M5 R13 H20' (letter of the behaviour or H for the scripted hold, consecutive env steps)."""
     out: list[str] = []
     for choice in trace:
         if out and out[-1][0] == LETTERS[choice]:
@@ -227,7 +286,7 @@ class CortexProblem(a3c.Problem):
 
     def make_env(self) -> SequencerEnv:
         net = load_behaviours(Path(self.behaviours), self.config.behaviour_hidden)
-        return SequencerEnv(self.reward, net, self.config.decide_every, self.seed, self.config.workers)
+        return SequencerEnv(self.reward, net, self.config.decide_every, self.seed, self.config.workers, self.config.decide)
 
     def make_model(self) -> Sequencer:
         return Sequencer(self.config.behaviour_hidden + len(CHOICES), self.config.lstm)
@@ -324,6 +383,8 @@ def validate(config: CortexConfig) -> None:
     for key in ("workers", "n_steps", "decide_every", "lstm", "behaviour_hidden", "bc_eval_every", "bc_eval_episodes"):
         if getattr(config, key) < 1:
             raise InputError(f"{key} of temporal-cortex must be at least 1, not {getattr(config, key)}")
+    if config.decide not in DECIDE:
+        raise InputError(f"decide of temporal-cortex must be one of {', '.join(DECIDE)}, not {config.decide!r}")
     if fetch.EPISODE_STEPS % config.decide_every:
         raise InputError(f"decide_every must divide the {fetch.EPISODE_STEPS}-step episode, not {config.decide_every}")
     if not 0 < config.gamma <= 1 or not 0 <= config.gae_lambda <= 1 or config.lr <= 0:
@@ -361,14 +422,14 @@ def train(ctx: RunContext) -> dict[str, Any]:
         sequence = run_length(result.trace)
         ctx.log(
             episode=episodes,
-            env_step=steps * config.decide_every,
+            env_step=env_steps(steps, config),
             success_rate=result.success_rate,
             return_mean=result.return_mean,
             phase_agreement=result.phase_agreement,
             sequence=sequence,
             **figures,
         )
-        chosen, scripted_phase = [CHOICES[c] for c in result.trace], [Phase(p).name.lower() for p in result.phases]
+        chosen, scripted_phase = [NAMES[c] for c in result.trace], [Phase(p).name.lower() for p in result.phases]
         point = {"episode": episodes, "eval_seed": eval_seed(spec.seed, 0), "sequence": sequence}
         sequences.append({**point, "chosen": chosen, "scripted_phase": scripted_phase})
         atomic_write_text(ctx.run_dir / SEQUENCES, json.dumps(sequences, indent=1))
@@ -377,7 +438,8 @@ def train(ctx: RunContext) -> dict[str, Any]:
     checkpoint.save(ctx.run_dir / checkpoint.CHECKPOINT, {"algorithm": "temporal-cortex", "config": dataclasses.asdict(config), **weights})
     return {
         "episodes": episodes,
-        "env_steps": steps * config.decide_every,
+        "env_steps": env_steps(steps, config),
+        "decide": config.decide,
         "decisions": steps,
         "decisions_per_episode": per,
         "success_rate": result.success_rate,

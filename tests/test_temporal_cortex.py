@@ -63,7 +63,7 @@ def rows(folder: Path) -> list[dict]:
 
 def test_the_sequencers_action_switches_the_executing_behaviour(behaviours):
     net = tc.load_behaviours(behaviours, 128)
-    env = tc.SequencerEnv("sparse", net, decide_every=1, run_seed=0, workers=1)
+    env = tc.SequencerEnv("sparse", net, decide_every=1, run_seed=0, workers=1, decide="every")
     raw = fetch.make_env("sparse")
     reached = []
     for choice, name in enumerate(tc.CHOICES):
@@ -115,7 +115,8 @@ def test_cortex_run_logs_success_and_the_chosen_sequence(cortex_runs):
     assert out.summary["episodes"] == 6 and out.summary["env_steps"] == 300 and 0 <= out.summary["success_rate"] <= 1
     seqs = json.loads((folder / tc.SEQUENCES).read_text())
     assert len(seqs) == 3 and all(len(s["chosen"]) == fetch.EPISODE_STEPS == len(s["scripted_phase"]) for s in seqs)
-    assert set(seqs[-1]["chosen"]) <= set(tc.CHOICES) and seqs[-1]["sequence"] == r[-1]["sequence"]
+    assert set(seqs[-1]["chosen"]) <= set(tc.NAMES) and seqs[-1]["sequence"] == r[-1]["sequence"]
+    assert out.summary["decide"] == "events" and out.summary["decisions"] == 6 * 3
     assert sum(int(part[1:]) for part in r[-1]["sequence"].split()) == fetch.EPISODE_STEPS
 
 
@@ -124,6 +125,49 @@ def test_one_worker_cortex_is_deterministic(cortex_runs):
     assert a.run_id == b.run_id and rows(fa) == rows(fb)
     assert {k: v for k, v in a.summary.items() if k not in CLOCK} == {k: v for k, v in b.summary.items() if k not in CLOCK}
     assert (fa / tc.SEQUENCES).read_text() == (fb / tc.SEQUENCES).read_text()
+
+
+class ExpertHeads:
+    """Behaviours that move as the scripted expert does in their phase: a known-good set of heads."""
+
+    def __call__(self, env: tc.SequencerEnv):
+        def motion(choice: int, obs: dict) -> np.ndarray:
+            phase = fetch.Phase.HOLD if choice == tc.HOLD else tc.PHASES[choice]
+            return tc.reactive_bc.to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)
+
+        env.motion = motion
+        return env
+
+
+def play(env: tc.SequencerEnv, choices: list[int], seed: int = 7) -> list[tuple[float, bool]]:
+    env.begin(seed)
+    return [env.step(c)[1:3] for c in choices]
+
+
+@pytest.mark.parametrize("reward, good, bad", [("dense", [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]), ("sparse", [-1.0, -1.0, 10.0], [-1.0] * 3)])
+def test_events_mode_decides_at_the_scripted_phase_exits_with_the_authors_rewards(behaviours, reward, good, bad):
+    env = ExpertHeads()(tc.SequencerEnv(reward, tc.load_behaviours(behaviours, 128), 5, run_seed=0, workers=1))
+    # the hand-coded order: three decisions, the episode ends at the third, and it succeeds
+    assert play(env, [0, 1, 2]) == [(r, i == 2) for i, r in enumerate(good)]
+    assert len(env.trace) == fetch.EPISODE_STEPS and env.info["is_success"] == 1.0
+    letters = [part[0] for part in tc.run_length(env.trace).split()]
+    assert letters == ["A", "M", "R", "H"]
+    # each switch happens at the step where the scripted detector leaves the phase
+    for code in (1, 2, tc.HOLD):
+        assert env.trace.index(code) == env.phases.index(code)
+    assert tc.agreement(env.trace, env.phases) == 1.0
+    # retract first: approach's exit never comes, the later decisions run no steps and are failures
+    assert play(env, [2, 0, 1]) == [(r, i == 2) for i, r in enumerate(bad)]
+    assert tc.run_length(env.trace) == "R50" and env.info["is_success"] == 0.0
+    env.close()
+
+
+def test_every_mode_decides_every_decide_every_steps(behaviours, tmp_path):
+    out, folder = execute(
+        tmp_path, "temporal-cortex", "dense", episodes=2, eval_every=2, behaviours=str(behaviours), workers=1, decide="every"
+    )
+    assert out.summary["decide"] == "every" and out.summary["decisions"] == 2 * 10 and out.summary["env_steps"] == 100
+    assert "H" not in rows(folder)[-1]["sequence"]  # no scripted hold in this mode
 
 
 def test_without_a_checkpoint_the_run_trains_its_behaviours_first(tmp_path):
@@ -176,3 +220,4 @@ def test_mismatched_behaviour_checkpoint_is_one_sentence_exit_2(behaviours, tmp_
     junk.write_bytes(b"not a checkpoint")
     assert "cannot be read" in bad(tmp_path, f"behaviours={junk}")
     assert "decide_every must divide" in bad(tmp_path, "decide_every=7")
+    assert "decide of temporal-cortex must be one of events, every" in bad(tmp_path, "decide=sometimes")
