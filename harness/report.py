@@ -345,6 +345,7 @@ class Claim:
     than: tuple[str, str] | None = None  # (algorithm, reward) of the cell compared with
     early: bool = False
     min_seeds: int = 2
+    source: str = ""  # where the number comes from when it is not the thesis text (the author's public code)
 
 
 RULES = ("value", "at_least", "at_most", "greater", "not_greater")
@@ -505,6 +506,11 @@ LAYOUTS = {
         "env_step", "progress_mean", "env steps", "progress (fraction of level 1-1)", "reward", reference=("random", "none")
     ),
     "fig12": FigureLayout("episode", "success_rate", "training episodes", "success rate", "compare", baseline="bc-e2e", stages=True),
+    # the sequencer's training episodes (its behaviours' own BC episodes come before and are not on the axis); bc-e2e's final
+    # success after its 20000 episodes as the reference level
+    "cortex": FigureLayout(
+        "episode", "success_rate", "sequencer training episodes", "success rate", "reward", reference=("bc-e2e", "sparse")
+    ),
 }
 STAGE_STYLES = {"manipulate": ("dimgrey", "--"), "retract": ("black", ":")}
 
@@ -611,7 +617,7 @@ def write_figures(er: ExperimentRuns, folder: Path) -> list[Path]:
             ref = _values(_find_cell(er, *layout.reference), layout.y)
             if ref:
                 est = mean_ci(ref)
-                ax.axhline(est.mean, color="black", linestyle="--", linewidth=1, label=f"{layout.reference[0]} (n={est.n})")
+                ax.axhline(est.mean, color="black", linestyle="--", linewidth=1, label=f"{layout.reference[0]}, final (n={est.n})")
                 if est.n >= 2:
                     ax.axhspan(est.low, est.high, color="black", alpha=0.08, linewidth=0)
         ax.set_title(title, fontsize=10)
@@ -660,6 +666,9 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
     if verdicts:
         tally = Counter(v.verdict for v in verdicts)
         parts += ["### Claims of the thesis\n", ", ".join(f"{n} {k}" for k, n in tally.items()) + ".\n"]
+        sources = sorted({f"{v.claim.id}: {v.claim.source}" for v in verdicts if v.claim.source})
+        if sources:
+            parts.append("Not from the thesis text: " + "; ".join(sources) + ".\n")
         parts.append(to_markdown(claim_rows(verdicts), [c for c in CLAIM_COLUMNS if c not in ("section", "metric", "text")]))
     parts += ["### Results over seeds\n", to_markdown(aggregate, agg_cols)]
     bad = [r for r in er.runs if r.status != "complete"]

@@ -154,7 +154,8 @@ def test_claim_judged_each_way(tmp_path_factory, c, verdict):
 
 
 def test_claims_file_is_validated():
-    assert {c.experiment for c in report.load_claims()} == {"fig11", "fig12"}
+    assert {c.experiment for c in report.load_claims()} == {"fig11", "fig12", "cortex"}
+    assert all(c.source.startswith("public code") for c in report.load_claims() if c.experiment == "cortex")
     with pytest.raises(InputError, match="unknown key 'treshold'"):
         report.parse_claims(CLAIMS.format(id="x", algorithm="a", rule="at_least", extra="treshold = 1", budget=1), "t")
     with pytest.raises(InputError, match="rule 'bigger'"):
@@ -221,3 +222,35 @@ def test_readme_documents_the_table_columns():
         ("per_run.csv", report.PER_RUN_FIRST + ("...",) + report.PER_RUN_LAST),
     ):
         assert f"`{name}`: `{', '.join(columns)}`" in readme
+
+
+# success per seed of each cortex cell (smoke profile: 4 episodes, far below the claims' 9000)
+CORTEX = {
+    ("temporal-cortex", "dense"): [0.9, 0.95, 1.0],
+    ("temporal-cortex", "sparse"): [0.5, 0.6, 0.7],
+    ("bc-e2e", "sparse"): [0.0, 0.05, 0.1],
+}
+
+
+def test_cortex_report_judges_the_public_code_claims_and_draws_both_rewards(tmp_path):
+    root = tmp_path / "res"
+    reg = registry.load()
+    for template in load_experiment("cortex").runs("smoke", seeds=1):
+        for seed, final in enumerate(CORTEX[(template.algorithm, template.reward)]):
+            spec, _ = resolve(template, reg)
+            write_run(root, type(spec)(**{**spec.to_dict(), "seed": seed}), fetch_rows([0.0, final / 2, final]), {"success_rate": final})
+    done = cli("report", "cortex", "--results", str(root))
+    assert done.returncode == 0, done.stderr
+    claims = {r["claim"]: r for r in read(root / "tables" / "cortex" / "claims.csv")}
+    assert {k: v["verdict"] for k, v in claims.items()} == {
+        "cortex-dense-98": "reproduced",  # [0.9, 1] >= 0.88, and early counts
+        "cortex-sparse-90": "inconclusive at this budget",  # [0.5, 0.7] < 0.8 after 4 of 9000 episodes
+        "cortex-e2e-25": "inconclusive at this budget",  # e2e's 4 smoke episodes, not the claim's 20000
+    }
+    agg = {(r["algorithm"], r["reward"], r["metric"]): r for r in read(root / "tables" / "cortex" / "aggregate.csv")}
+    assert agg[("temporal-cortex", "sparse", "success_rate")]["mean"] == "0.6"
+    text = (root / "REPORT.md").read_text()
+    assert "## cortex" in text and "Not from the thesis text: cortex-dense-98: public code cvas-ug/simple-reactive-nn" in text
+    layout = report.LAYOUTS["cortex"]
+    assert layout.panels == "reward" and layout.reference == ("bc-e2e", "sparse")
+    assert (root / "figures" / "cortex" / "cortex.png").is_file()
