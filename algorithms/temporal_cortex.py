@@ -35,9 +35,14 @@ behaviour chosen at every step of its first episode (`sequences.json`, and `sequ
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import hashlib
 import json
+import shutil
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,6 +63,8 @@ SOURCE = "bc-separate-freeze"  # the algorithm whose learned, frozen behaviours 
 CHOICES = ("approach", "manipulate", "retract")  # action index -> behaviour
 PHASES = tuple(reactive_bc.BEHAVIOURS[c] for c in CHOICES)
 SEQUENCES = "sequences.json"
+BEHAVIOURS_KEY = "key.txt"  # in RUN/behaviours/, written last: what they were trained from
+BEHAVIOURS_FIGURES = "figures.json"
 HOLD = len(CHOICES)  # trace code of the scripted hold after the retract-exit event (events mode)
 NAMES = (*CHOICES, "hold")
 LETTERS = "AMRH"
@@ -356,22 +363,52 @@ def bc_config(config: CortexConfig) -> reactive_bc.ReactiveConfig:
     )
 
 
-def train_behaviours(ctx: RunContext) -> tuple[Path, dict[str, Any]]:
+def behaviours_key(ctx: RunContext) -> str:
+    """What the behaviours trained in a run depend on: the seed and the bc_* settings (not the reward)."""
+    config = ctx.config
+    doc = {"source": SOURCE, "seed": ctx.spec.seed, "bc": dataclasses.asdict(bc_config(config))}
+    doc |= {"eval_every": config.bc_eval_every, "eval_episodes": config.bc_eval_episodes, "device": ctx.device}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@contextlib.contextmanager
+def _locked(key: str) -> Iterator[None]:
+    """One process at a time trains (or copies) the behaviours of a key, so a sibling waits instead of training them twice."""
+    with (Path(tempfile.gettempdir()) / f"rrlbench-behaviours-{key}.lock").open("w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def train_behaviours(ctx: RunContext) -> tuple[Path, dict[str, Any], str]:
     """A bc-separate-freeze run into RUN/behaviours/ (its own metrics.csv, checkpoints), from the
-    run's seed; the same seed and bc_* budgets give the same behaviours."""
+    run's seed; the same seed and bc_* budgets give the same behaviours (bit for bit, on CPU), so
+    when a sibling run in the same store already trained them (the other reward of the same seed)
+    its behaviours/ folder is copied instead. Returns the checkpoint, the BC figures and where they came from."""
     from harness.spec import RunSpec  # a plain dataclass; the BC trainer reads its budget from it
     from harness.telemetry import MetricsLog
 
     config = ctx.config
     folder = ctx.run_dir / "behaviours"
-    folder.mkdir(exist_ok=True)
-    bc = bc_config(config)
-    total = bc.approach_episodes + bc.manipulate_episodes + bc.retract_episodes
-    spec = RunSpec(SOURCE, fetch.FAMILY, "sparse", ctx.spec.seed, total, None, config.bc_eval_every, config.bc_eval_episodes,
-                   dataclasses.asdict(bc))  # fmt: skip
-    sub = RunContext(spec=spec, config=bc, run_dir=folder, metrics=MetricsLog(folder / "metrics.csv"), device=ctx.device)
-    figures = reactive_bc.make_train(SOURCE)(sub)
-    return folder / checkpoint.CHECKPOINT, figures
+    key = behaviours_key(ctx)
+    with _locked(key):
+        for marker in sorted(ctx.run_dir.parent.glob(f"*/behaviours/{BEHAVIOURS_KEY}")):
+            done = marker.parent
+            if done != folder and marker.read_text() == key and (done / checkpoint.CHECKPOINT).is_file():
+                shutil.copytree(done, folder, dirs_exist_ok=True)
+                return folder / checkpoint.CHECKPOINT, json.loads((folder / BEHAVIOURS_FIGURES).read_text()), done.parent.name
+        folder.mkdir(exist_ok=True)
+        bc = bc_config(config)
+        total = bc.approach_episodes + bc.manipulate_episodes + bc.retract_episodes
+        spec = RunSpec(SOURCE, fetch.FAMILY, "sparse", ctx.spec.seed, total, None, config.bc_eval_every, config.bc_eval_episodes,
+                       dataclasses.asdict(bc))  # fmt: skip
+        sub = RunContext(spec=spec, config=bc, run_dir=folder, metrics=MetricsLog(folder / "metrics.csv"), device=ctx.device)
+        figures = reactive_bc.make_train(SOURCE)(sub)
+        atomic_write_text(folder / BEHAVIOURS_FIGURES, json.dumps({k: figures[k] for k in ("episodes", "env_steps")}))
+        atomic_write_text(folder / BEHAVIOURS_KEY, key)  # last: it marks the folder complete for siblings
+    return folder / checkpoint.CHECKPOINT, figures, ""
 
 
 # ---------------------------------------------------------------- the run
@@ -406,8 +443,8 @@ def train(ctx: RunContext) -> dict[str, Any]:
         path, source = checkpoint_path(config.behaviours).resolve(), str(checkpoint_path(config.behaviours))
         trained: dict[str, Any] = {}
     else:
-        path, bc = train_behaviours(ctx)
-        source = "trained in this run (behaviours/)"
+        path, bc, sibling = train_behaviours(ctx)
+        source = f"copied from run {sibling} (same seed and bc budgets; behaviours/)" if sibling else "trained in this run (behaviours/)"
         trained = {"behaviour_episodes": bc["episodes"], "behaviour_env_steps": bc["env_steps"]}
     problem = CortexProblem(spec.reward, config, device=ctx.device, behaviours=str(path), seed=spec.seed)
     env = problem.make_env()

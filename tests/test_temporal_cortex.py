@@ -177,6 +177,14 @@ def test_without_a_checkpoint_the_run_trains_its_behaviours_first(tmp_path):
     bc_rows = list(csv.DictReader((folder / "behaviours" / "metrics.csv").open()))
     assert bc_rows[-1]["stage"] == "final"
     assert out.summary["behaviours_sha256"] == tc.file_sha256(folder / "behaviours" / "checkpoint.pt")
+    # the other reward of the same seed, in the same store: the same behaviours, copied, not trained again
+    other, again = execute(tmp_path, "temporal-cortex", "dense", episodes=2, eval_every=2, workers=1, **CX_FAST)
+    assert other.summary["behaviours"] == f"copied from run {out.run_id} (same seed and bc budgets; behaviours/)"
+    assert other.summary["behaviours_sha256"] == out.summary["behaviours_sha256"] and other.summary["behaviour_episodes"] == 8
+    assert (again / "behaviours" / "metrics.csv").read_text() == (folder / "behaviours" / "metrics.csv").read_text()
+    # other bc budgets are other behaviours
+    third, _ = execute(tmp_path, "temporal-cortex", "dense", episodes=2, eval_every=2, workers=1, **{**CX_FAST, "bc_retract_episodes": 3})
+    assert third.summary["behaviours"] == "trained in this run (behaviours/)"
 
 
 def test_two_workers_share_the_budget(behaviours, tmp_path):
