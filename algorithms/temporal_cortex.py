@@ -1,12 +1,13 @@
 """The temporal cortex (beyond the thesis, its ch. 5 and its author's `LSTM/` code); plugin `temporal-cortex`.
 
 Instead of the hand-coded phase switching of the reactive schedules, a recurrent actor-critic learns
-which frozen behaviour to fire when, by reinforcement learning on the env's own reward:
+which frozen behaviour to fire, by reinforcement learning:
 
 - behaviours: the approach / manipulate / retract heads and feature extractor of a finished
   `bc-separate-freeze` run, loaded frozen (never in an optimiser); `behaviours=PATH` names its
   checkpoint.pt or run folder, or, left empty, the run trains them first into `RUN/behaviours/`
-  (a bc-separate-freeze run at the `bc_*` budgets, deterministic from the seed);
+  (a bc-separate-freeze run at the `bc_*` budgets, deterministic from the seed; a sibling run of the
+  same store with the same seed and budgets lends its copy instead of training them again);
 - sequencer: at each decision it sees the frozen features of the 28-value policy input (the
   representation the behaviours act on) and its own previous choice, and its LSTM picks one of the
   three behaviours; that head moves the gripper and the gripper command follows the chosen behaviour
