@@ -133,7 +133,7 @@ def test_malformed_experiments_are_refused(text, message):
 def test_unknown_profile_and_experiment():
     with pytest.raises(InputError, match="has no profile 'huge'"):
         load_experiment("references").runs("huge")
-    with pytest.raises(InputError, match="unknown experiment 'fig99'; known experiments: fig12, references"):
+    with pytest.raises(InputError, match="unknown experiment 'fig99'; known experiments: cortex, fig11, fig12, references"):
         load_experiment("fig99")
 
 
