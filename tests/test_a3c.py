@@ -93,11 +93,14 @@ def _run(tmp: Path, algorithm: str, reward: str, *extra: str) -> tuple[dict, lis
 
 
 def _finite(rows: list[dict], keys: tuple[str, ...]) -> None:
+    """Every logged value finite. With several workers an evaluation row may follow the previous one
+    with no update in between: its loss columns are empty, not zero."""
     trained = [row for row in rows if row["env_step"] != "0"]
     assert trained
-    for row in trained:
-        for key in keys:
-            assert math.isfinite(float(row[key])), (key, row)
+    for key in keys:
+        values = [row[key] for row in trained if row[key] != ""]
+        assert values, f"no {key} logged"
+        assert all(math.isfinite(float(v)) for v in values), (key, values)
 
 
 @pytest.fixture(scope="module")
