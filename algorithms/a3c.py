@@ -269,6 +269,7 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         bonus.module.to(dev)
         bonus.module.load_state_dict(shared.bonus.module.state_dict())
     obs, _ = env.reset(seed=rank)  # the emulator is deterministic; the policy's sampling is what varies
+    x = problem.inputs(obs)  # each observation is turned into network input once
     state = local.initial_state()
     ep_steps, ep_ret, ep_int = 0, 0.0, 0.0
     while not shared.stop.is_set():
@@ -283,12 +284,12 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         seg_obs, seg_next, logits_l, values_l, actions, rewards = [], [], [], [], [], []
         done = False
         for _ in range(min(config.n_steps, left)):
-            x = problem.inputs(obs)
             logits, value, state = local(x, state)
             action = int(torch.multinomial(F.softmax(logits, -1), 1).item())
             obs, reward, terminated, truncated, info = env.step(action)
             seg_obs.append(x)
-            seg_next.append(problem.inputs(obs))
+            x = problem.inputs(obs)
+            seg_next.append(x)
             logits_l.append(logits)
             values_l.append(value)
             actions.append(action)
@@ -309,7 +310,7 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         bootstrap = 0.0
         if not done:
             with torch.no_grad():
-                bootstrap = float(local(problem.inputs(obs), state)[1])
+                bootstrap = float(local(x, state)[1])
         values = torch.cat(values_l)
         adv = advantages(r, values.detach(), bootstrap, config.gamma, config.gae_lambda)
         loss, stats = actor_critic_loss(torch.cat(logits_l), values, acts, adv, config)
@@ -335,6 +336,7 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
             figures = problem.finished(info, ep_steps, ep_ret)
             shared.messages.put(("episode", rank, {**figures, "return_int": ep_int} if bonus is not None else figures))
             obs, _ = env.reset()
+            x = problem.inputs(obs)
             state, ep_steps, ep_ret, ep_int = local.initial_state(), 0, 0.0, 0.0
         if after // every > before // every or after >= budget:
             shared.messages.put(("snapshot", after, snapshot(shared.model, shared.bonus)))
@@ -364,21 +366,23 @@ def evaluate(
             with record(e) if record is not None else NULL_ROLLOUT as rec:
                 obs, _ = env.reset()
                 state, steps, ret, r_int, done = model.initial_state(), 0, 0.0, 0.0, False
+                x = frames(obs, dev)
                 while not done:
-                    x = frames(obs, dev)
                     logits, _, state = model(x, state)
                     action = int(torch.multinomial(F.softmax(logits, -1).cpu(), 1, generator=gen).item())
                     if rec.active and rec.slot == 0:  # images of the first recorded episode only (size, time)
                         rec.image_stack("frames", obs, jpeg_quality=RECORD_JPEG)  # what the agent saw to choose
                         rec.image("screen", mario.screen(env), jpeg_quality=RECORD_JPEG)  # the screen it came from
                     obs, reward, terminated, truncated, info = env.step(action)
+                    x_next = frames(obs, dev)
                     step_int = 0.0
                     if bonus is not None:
-                        step_int = float(bonus.rewards(x, frames(obs, dev), torch.tensor([action], device=dev)).sum())
+                        step_int = float(bonus.rewards(x, x_next, torch.tensor([action], device=dev)).sum())
                         r_int += step_int
                     steps, ret, done = steps + 1, ret + float(reward), terminated or truncated
                     if rec.active:
                         record_step(rec, info, action, float(reward), step_int)
+                    x = x_next
                 played.append(mario.finished(info, steps, ret))
                 rec.outcome(progress_max=played[-1].progress, flag=float(played[-1].flag), return_ext=ret, return_int=r_int)
             intrinsic.append(r_int)
