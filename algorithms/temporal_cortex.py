@@ -131,8 +131,14 @@ def load_behaviours(path: Path, hidden: int) -> reactive_bc.ReactiveNet:
     return net.requires_grad_(False).eval()
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def weights_sha256(path: Path) -> str:
+    """The behaviours' weights, hashed by name and value: the same for the same weights, whatever
+    file they were saved to (torch.save's bytes carry the file's name)."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(checkpoint.load(path)["model"].items()):
+        digest.update(name.encode())
+        digest.update(tensor.contiguous().numpy().tobytes())
+    return digest.hexdigest()
 
 
 # ---------------------------------------------------------------- the sequencer's env
@@ -484,7 +490,7 @@ def train(ctx: RunContext) -> dict[str, Any]:
         "phase_agreement": result.phase_agreement,
         "sequence": run_length(result.trace),
         "behaviours": source,
-        "behaviours_sha256": file_sha256(path),
+        "behaviours_sha256": weights_sha256(path),
         "behaviours_scripted_success": scripted,
         **trained,
     }

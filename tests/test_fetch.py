@@ -77,3 +77,31 @@ def test_train_and_eval_seeds_are_disjoint():
     evals = {eval_seed(s, i) for s in range(3) for i in range(1000)}
     assert not train & evals
     assert len(train) == len(evals) == 3000
+
+
+def test_cached_lookups_step_exactly_like_the_stock_env():
+    """fetch_utils' cached joint and weld lookups: the same observations and rewards, bit for bit,
+    as the stock Gymnasium-Robotics env, over expert and random episodes (both reward settings)."""
+    import gymnasium as gym
+
+    for reward in ("sparse", "dense"):
+        fast = fetch.make_env(reward)
+        stock = gym.make(fetch.ENV_IDS[reward], max_episode_steps=fetch.EPISODE_STEPS)
+        assert type(fast.unwrapped._utils).__name__ == "CachedMujocoUtils"
+        rng = np.random.default_rng(1)
+        for i in range(4):
+            obs_f, _ = fast.reset(seed=eval_seed(0, i))
+            obs_s, _ = stock.reset(seed=eval_seed(0, i))
+            controller = fetch.expert() if i % 2 == 0 else fetch.RandomController(rng)
+            controller.reset(obs_f)
+            done = False
+            while not done:
+                for key in obs_s:
+                    assert np.array_equal(obs_f[key], obs_s[key]), key
+                action = controller.act(obs_f)
+                obs_f, r_f, term, trunc, info_f = fast.step(action)
+                obs_s, r_s, _, _, info_s = stock.step(action)
+                assert r_f == r_s and info_f == info_s
+                done = term or trunc
+        fast.close()
+        stock.close()

@@ -97,7 +97,7 @@ def cortex_runs(behaviours, tmp_path_factory):
 def test_behaviour_weights_do_not_change_while_the_sequencer_trains(behaviours, cortex_runs):
     before = torch.load(behaviours, weights_only=True)["model"]
     (out, folder), _ = cortex_runs
-    assert out.summary["behaviours_sha256"] == tc.file_sha256(behaviours)  # the file itself untouched
+    assert out.summary["behaviours_sha256"] == tc.weights_sha256(behaviours)  # the behaviours' weights unchanged
     final = torch.load(folder / "checkpoint.pt", weights_only=True)["model"]
     tc.Sequencer(131, 32).load_state_dict(final)  # the saved model is the sequencer alone: behaviours are not in it
     net = tc.load_behaviours(behaviours, 128)
@@ -176,7 +176,7 @@ def test_without_a_checkpoint_the_run_trains_its_behaviours_first(tmp_path):
     assert out.summary["behaviour_episodes"] == 8 and (folder / "behaviours" / "checkpoint.pt").is_file()
     bc_rows = list(csv.DictReader((folder / "behaviours" / "metrics.csv").open()))
     assert bc_rows[-1]["stage"] == "final"
-    assert out.summary["behaviours_sha256"] == tc.file_sha256(folder / "behaviours" / "checkpoint.pt")
+    assert out.summary["behaviours_sha256"] == tc.weights_sha256(folder / "behaviours" / "checkpoint.pt")
     # the other reward of the same seed, in the same store: the same behaviours, copied, not trained again
     other, again = execute(tmp_path, "temporal-cortex", "dense", episodes=2, eval_every=2, workers=1, **CX_FAST)
     assert other.summary["behaviours"] == f"copied from run {out.run_id} (same seed and bc budgets; behaviours/)"
@@ -229,3 +229,16 @@ def test_mismatched_behaviour_checkpoint_is_one_sentence_exit_2(behaviours, tmp_
     assert "cannot be read" in bad(tmp_path, f"behaviours={junk}")
     assert "decide_every must divide" in bad(tmp_path, "decide_every=7")
     assert "decide of temporal-cortex must be one of events, every" in bad(tmp_path, "decide=sometimes")
+
+
+def test_behaviours_hash_is_of_the_weights_not_the_file_bytes(tmp_path, behaviours):
+    """The same weights saved twice (torch.save's bytes differ with the file name) hash the same."""
+    from harness import checkpoint
+
+    state = torch.load(behaviours, weights_only=True)
+    for name in ("one.pt", "two.pt"):
+        checkpoint.save(tmp_path / name, state)
+    assert tc.weights_sha256(tmp_path / "one.pt") == tc.weights_sha256(tmp_path / "two.pt") == tc.weights_sha256(behaviours)
+    state["model"] = {k: v + 1 for k, v in state["model"].items()}
+    checkpoint.save(tmp_path / "three.pt", state)
+    assert tc.weights_sha256(tmp_path / "three.pt") != tc.weights_sha256(behaviours)

@@ -17,6 +17,8 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from harness.envs import fetch_utils
+
 FAMILY = "fetch-pick-place"
 ENV_IDS = {"sparse": "FetchPickAndPlace-v4", "dense": "FetchPickAndPlaceDense-v4"}
 EPISODE_STEPS = 50
@@ -50,9 +52,12 @@ def _register() -> None:
 
 
 def make_env(reward: str) -> gym.Env:
-    """The real Gymnasium-Robotics env for a reward setting (50-step episodes)."""
+    """The real Gymnasium-Robotics env for a reward setting (50-step episodes), its per-step name
+    lookups done once (`fetch_utils`: same numbers, ~25% less time per step)."""
     _register()
-    return gym.make(ENV_IDS[reward], max_episode_steps=EPISODE_STEPS)
+    env = gym.make(ENV_IDS[reward], max_episode_steps=EPISODE_STEPS)
+    fetch_utils.install(env)
+    return env
 
 
 def policy_input(obs: dict) -> np.ndarray:
