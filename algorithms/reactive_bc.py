@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from harness import checkpoint
 from harness.envs import fetch
@@ -97,7 +98,12 @@ class ReactiveNet(nn.Module):
         self.heads = nn.ModuleDict({name: nn.Linear(hidden, n) for name, n in heads.items()})
 
     def forward(self, x: torch.Tensor, head: str) -> torch.Tensor:
-        return self.heads[head](self.features(x))
+        # The layers' own ops, called directly: the same maths as self.heads[head](self.features(x)),
+        # without nn.Module's per-call overhead (~90 us of a ~0.8 ms update on this CPU).
+        first, second, out = self.features[0], self.features[2], self.heads[head]
+        h = F.elu(F.linear(x, first.weight, first.bias))
+        h = F.elu(F.linear(h, second.weight, second.bias))
+        return F.linear(h, out.weight, out.bias)
 
 
 def head_sizes(schedule: Schedule) -> dict[str, int]:
