@@ -53,12 +53,14 @@ import torch
 from torch import nn
 
 from algorithms import a3c, reactive_bc
+from algorithms.reactive_bc import Recorder
 from harness import checkpoint
 from harness.envs import fetch
 from harness.envs.fetch import Phase
 from harness.errors import InputError
 from harness.plugin import Algorithm, RunContext, eval_seed, train_seed
 from harness.store import atomic_write_text
+from harness.telemetry import NULL_ROLLOUT
 
 SOURCE = "bc-separate-freeze"  # the algorithm whose learned, frozen behaviours the cortex sequences
 CHOICES = ("approach", "manipulate", "retract")  # action index -> behaviour
@@ -172,6 +174,7 @@ class SequencerEnv:
         self.decision = 0  # decisions made in this episode
         self.over = False  # the env's episode has ended (events mode may still owe decisions)
         self.ret = 0.0  # the env's reward summed over the current episode
+        self.record: Any = NULL_ROLLOUT  # the recorder of the episode in progress (evaluation only)
 
     @property
     def obs_dim(self) -> int:
@@ -185,9 +188,12 @@ class SequencerEnv:
             onehot[self.prev] = 1.0
         return np.concatenate([features, onehot]).astype(np.float32)
 
-    def begin(self, seed: int) -> tuple[np.ndarray, dict]:
-        """Start an episode from `env.reset(seed=seed)`."""
+    def begin(self, seed: int, record: Any = NULL_ROLLOUT) -> tuple[np.ndarray, dict]:
+        """Start an episode from `env.reset(seed=seed)`; `record` (a ctx.rollout recorder) gets its steps."""
         self.obs, info = self.env.reset(seed=seed)
+        self.record = record
+        if record.active:
+            fetch.record_scene(self.env, record)
         self.tracker.reset()
         self.trace, self.phases, self.prev, self.ret = [], [], -1, 0.0
         self.decision, self.over, self.info = 0, False, {}
@@ -213,9 +219,17 @@ class SequencerEnv:
         """One env step with behaviour `choice`; the env's reward."""
         self.trace.append(choice)
         self.phases.append(int(self.tracker.update(self.obs)))
-        self.obs, reward, terminated, truncated, self.info = self.env.step(self.motion(choice, self.obs))
+        action = self.motion(choice, self.obs)
+        if self.record.active:  # the chosen behaviour is the active one; the scripted switching's beside it
+            fetch.record_state(self.record, PHASES[choice] if choice < HOLD else Phase.HOLD, self.obs, action)
+            self.record.state("scripted_phase", Phase(self.phases[-1]).name.lower())
+            self.record.scalar("decision", self.decision)
+        self.obs, reward, terminated, truncated, self.info = self.env.step(action)
         self.ret += float(reward)
         self.over = bool(terminated or truncated)
+        if self.record.active:
+            self.record.scalar("reward", float(reward))
+            self.record.next()
         return float(reward)
 
     def step(self, choice: int) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -336,19 +350,27 @@ class Evaluation:
     phases: list[int]  # the scripted detector's phase at those steps
 
 
-def evaluate(problem: CortexProblem, env: SequencerEnv, weights: dict[str, Any], run_seed: int, episodes: int) -> Evaluation:
-    """Greedy choices (argmax) on the run's evaluation seeds, the same episodes at every point."""
+def evaluate(
+    problem: CortexProblem, env: SequencerEnv, weights: dict[str, Any], run_seed: int, episodes: int, record: Recorder | None = None
+) -> Evaluation:
+    """Greedy choices (argmax) on the run's evaluation seeds, the same episodes at every point.
+
+    `record(j)` gives the recorder for evaluation episode j (ctx.rollout): it draws the chosen
+    behaviour at every env step beside the scripted phase detector's, and changes nothing."""
     model = problem.make_model().to(problem.device)
     model.load_state_dict(weights["model"])
     wins, returns, agree, first = 0, [], [], None
     with torch.inference_mode():
         for j in range(episodes):
-            obs, _ = env.begin(eval_seed(run_seed, j))
-            state, done, info = model.initial_state(), False, {}
-            while not done:
-                logits, _, state = model(problem.inputs(obs), state)
-                obs, _, terminated, truncated, info = env.step(int(logits.argmax(-1).item()))
-                done = terminated or truncated
+            with record(j) if record is not None else NULL_ROLLOUT as rec:
+                obs, _ = env.begin(eval_seed(run_seed, j), rec)
+                state, done, info = model.initial_state(), False, {}
+                while not done:
+                    logits, _, state = model(problem.inputs(obs), state)
+                    obs, _, terminated, truncated, info = env.step(int(logits.argmax(-1).item()))
+                    done = terminated or truncated
+                rec.outcome(success=float(bool(info.get("is_success", 0.0))), **{"return": env.ret})
+                env.record = NULL_ROLLOUT
             wins += bool(info.get("is_success", 0.0))
             returns.append(env.ret)
             agree.append(agreement(env.trace, env.phases))
@@ -462,7 +484,12 @@ def train(ctx: RunContext) -> dict[str, Any]:
     result: Evaluation | None = None
     steps = episodes = 0
     for steps, episodes, weights, figures in a3c.hogwild(ctx, problem):
-        result = evaluate(problem, env, weights, spec.seed, spec.eval_episodes)
+
+        def record(j: int, episodes: int = episodes, steps: int = steps) -> Any:
+            note = f"the sequencer's greedy choices (rollouts/r{j}/behaviour) beside the scripted switching (scripted_phase)"
+            return ctx.rollout(j, episode=episodes, env_step=env_steps(steps, config), note=note + f", eval seed {eval_seed(spec.seed, j)}")
+
+        result = evaluate(problem, env, weights, spec.seed, spec.eval_episodes, record)
         sequence = run_length(result.trace)
         ctx.log(
             episode=episodes,
@@ -507,4 +534,5 @@ TEMPORAL_CORTEX = Algorithm(
     default_eval_episodes=50,
     description="learned LSTM sequencer (A3C) over frozen bc-separate-freeze behaviours",
     validate=validate,
+    rollout_states=("behaviour", "scripted_phase"),
 )

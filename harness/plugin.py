@@ -37,6 +37,9 @@ class Algorithm:
     # Checks of a config beyond its types (files it names, values that must agree), run before any
     # run starts; raises harness.errors.InputError with one sentence.
     validate: Callable[[Any], None] | None = None
+    # The per-step states (`rec.state` names) its rollouts log, drawn together in the recording's
+    # state timeline (Fetch: the active behaviour; the temporal cortex adds the scripted phase).
+    rollout_states: tuple[str, ...] = ("behaviour",)
 
 
 @dataclass

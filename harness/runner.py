@@ -85,7 +85,7 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     doc["provenance"] = {**provenance(), "torch_threads": threads}
     store.begin(rid, doc, resume=resume is not None)
     metrics = metrics or MetricsLog(folder / METRICS)
-    recording = Recording(folder, rid, spec.env, record, frame) if record.record else None
+    recording = Recording(folder, rid, spec.env, record, frame, algo.rollout_states) if record.record else None
     ctx = RunContext(spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume, recording=recording)
     try:
         figures = algo.train(ctx)

@@ -104,7 +104,7 @@ def split_options(sets: dict[str, str]) -> tuple[dict[str, str], RecordOptions]:
 # ---------------------------------------------------------------- blueprints
 
 
-def blueprint(env: str, slots: int) -> Any:
+def blueprint(env: str, slots: int, states: tuple[str, ...] = ("behaviour",)) -> Any:
     """The layout a recording opens with: curves beside the scene, per env family. (View contents
     list every rollout slot: entity filters know `/**` but no `*` in the middle of a path.)"""
     import rerun.blueprint as rrb
@@ -127,7 +127,7 @@ def blueprint(env: str, slots: int) -> Any:
         scene = rrb.Vertical(
             rrb.Spatial3DView(name="gripper, block and goal", origin="/world"),
             rrb.Horizontal(
-                rrb.StateTimelineView(name="behaviour", origin="/rollouts", contents=each("behaviour")),
+                rrb.StateTimelineView(name="behaviour", origin="/rollouts", contents=each(*states)),
                 rrb.TimeSeriesView(name="action (dx, dy, dz, gripper)", origin="/rollouts", contents=each("action")),
             ),
             row_shares=[3, 2],
@@ -394,7 +394,9 @@ class Recording:
     application id names the env family, whose blueprint it carries.
     """
 
-    def __init__(self, run_dir: Path, run_id: str, env: str, options: RecordOptions, frame: int = 0) -> None:
+    def __init__(
+        self, run_dir: Path, run_id: str, env: str, options: RecordOptions, frame: int = 0, states: tuple[str, ...] = ("behaviour",)
+    ) -> None:
         import rerun as rr
 
         start = time.perf_counter()
@@ -407,7 +409,7 @@ class Recording:
             seal(part, f"rrlbench-{env}", run_id)
         self.path = run_dir / (RECORDING if not existing else f"recording-{len(existing) + 1}.rrd")
         self.stream = rr.RecordingStream(f"rrlbench-{env}", recording_id=run_id, send_properties=True)
-        self.stream.save(self.path, default_blueprint=blueprint(env, options.rollouts))
+        self.stream.save(self.path, default_blueprint=blueprint(env, options.rollouts, states))
         self.stream.send_recording_name(run_id)
         self.static("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
         self.busy_s = time.perf_counter() - start  # time spent in this logger: the benchmark's direct measure of its cost

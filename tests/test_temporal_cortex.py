@@ -242,3 +242,29 @@ def test_behaviours_hash_is_of_the_weights_not_the_file_bytes(tmp_path, behaviou
     state["model"] = {k: v + 1 for k, v in state["model"].items()}
     checkpoint.save(tmp_path / "three.pt", state)
     assert tc.weights_sha256(tmp_path / "three.pt") != tc.weights_sha256(behaviours)
+
+
+def changes(per_step: list[str]) -> list[tuple[int, str]]:
+    return [(t, v) for t, v in enumerate(per_step) if t == 0 or per_step[t - 1] != v]
+
+
+def test_recording_draws_the_chosen_behaviour_per_step(cortex_runs):
+    """The run's recording: each evaluation point's first rollout, with the behaviour the sequencer
+    chose at every env step and the scripted phase beside it, as sequences.json has them."""
+    from test_telemetry import check_layout, layout, read, verify
+
+    (out, folder), _ = cortex_runs
+    assert verify(folder / "recording.rrd").returncode == 0
+    data = read(folder / "recording.rrd")
+    views = {"learning curve", "other metrics", "gripper, block and goal", "behaviour", "action (dx, dy, dz, gripper)"}
+    check_layout(folder / "recording.rrd", data, views)
+    assert "/rollouts/r0/scripted_phase" in layout(folder / "recording.rrd")[0]["behaviour"][1]
+    seqs = json.loads((folder / tc.SEQUENCES).read_text())
+    for name, key in (("behaviour", "chosen"), ("scripted_phase", "scripted_phase")):
+        logged = data[f"/rollouts/r0/{name}"]
+        for point in seqs:
+            got = [(r["rollout_step"], r["StateChange:state"][0]) for r in logged if r["episode"] == point["episode"]]
+            assert got == changes(point[key]), (name, point["episode"])
+    assert len(data["/world/r0/gripper"]) >= len(seqs) * fetch.EPISODE_STEPS
+    rewards = [r for r in data["/rollouts/r0/reward"] if r["episode"] == seqs[-1]["episode"]]
+    assert len(rewards) == fetch.EPISODE_STEPS
