@@ -99,3 +99,42 @@ def test_a_stalled_episode_is_truncated():
 def test_unknown_reward_is_refused():
     with pytest.raises(ValueError, match="no reward setting"):
         mario.make_env("dens")
+
+
+def untimed(info: dict) -> dict:
+    """info without the episode statistics' wall time."""
+    return {**info, "episode": {k: v for k, v in info["episode"].items() if k != "t"}} if "episode" in info else info
+
+
+def trace(env, policy, limit: int = 400) -> list:
+    obs, info = env.reset(seed=0)
+    steps, n, done = [(obs, untimed(info))], 0, False
+    while not done and n < limit:
+        obs, r, term, trunc, info = env.step(policy(n))
+        steps.append((obs, r, untimed(info)))
+        n, done = n + 1, term or trunc
+    return steps + [np.asarray(env.unwrapped.ram)]
+
+
+def test_live_ram_steps_exactly_like_the_packages_ram_copy():
+    """mario_ram reads the emulator's RAM where it is read: the same observations, rewards and info
+    as the package's own proxy (refreshed after every frame). One emulator instance, both proxies in
+    turn, each episode from the same restored start state (a second emulator in the same process
+    starts differently: cynes' instances are not independent at power-on)."""
+    from gymnasium_mariobros.nes_env import _RAMProxy
+
+    env = mario.make_env("dense")
+    assert type(env.unwrapped._ram_proxy).__name__ == "LiveRAM"
+    policies = (scripted, lambda n: (n * 7919) % 7)
+    live = [trace(env, p) for p in policies]
+    env.unwrapped._ram_proxy = _RAMProxy(env.unwrapped._nes)
+    env.unwrapped._ram_proxy.sync_from_emulator()
+    stock = [trace(env, p) for p in policies]
+    for a, b in zip(live, stock, strict=True):
+        assert len(a) == len(b) > 30
+        for x, y in zip(a, b, strict=True):
+            if isinstance(x, np.ndarray):
+                assert np.array_equal(x, y)
+            else:
+                assert np.array_equal(x[0], y[0]) and x[1:] == y[1:]
+    env.close()

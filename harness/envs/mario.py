@@ -18,6 +18,8 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
+from harness.envs import mario_ram
+
 FAMILY = "mario-1-1"
 REWARDS = ("dense", "sparse", "none")
 ENV_ID = "SuperMarioBros-1-1-v0"
@@ -133,6 +135,7 @@ def make_env(reward: str, pre: Preprocess = Preprocess()) -> gym.Env:
     with warnings.catch_warnings():  # "out of date": the package registers v1-v3 for other ROM modes
         warnings.simplefilter("ignore")
         env = gym.make(ENV_ID, disable_env_checker=True, max_episode_steps=None)
+    mario_ram.install(env)  # RAM read where it is read, not copied after every frame: same values
     env = JoypadSpace(env, SIMPLE_MOVEMENT)
     if pre.frame_skip > 1:
         env = gym.wrappers.MaxAndSkipObservation(env, skip=pre.frame_skip)
