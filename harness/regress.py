@@ -25,6 +25,18 @@ def reproduce(experiment: str, root: Path, workers: int) -> int:
     return cli.main(["reproduce", experiment, "--profile", "smoke", "--results", str(root), "--workers", str(workers), "--no-report"])
 
 
+def forget(golden: Path, experiment: str) -> None:
+    """Remove one experiment's runs and tables from the golden store, and nothing of the others'
+    (`--regenerate --experiments fig11` rebuilds fig11 alone)."""
+    exp = load_experiment(experiment)
+    prefixes = tuple(f"{algorithm}_{env}_{reward}_s" for algorithm, env, reward in exp.cells())
+    runs = golden / "runs"
+    for folder in sorted(runs.iterdir()) if runs.is_dir() else ():
+        if folder.name.startswith(prefixes):
+            shutil.rmtree(folder)
+    shutil.rmtree(golden / "tables" / exp.name, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m harness.regress", description=__doc__.splitlines()[0])
     parser.add_argument("--golden", type=Path, default=GOLDEN)
@@ -33,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--regenerate", action="store_true", help="rebuild the golden store from scratch instead of comparing")
     args = parser.parse_args(argv)
     if args.regenerate:
-        shutil.rmtree(args.golden, ignore_errors=True)
+        for experiment in args.experiments:
+            forget(args.golden, experiment)
         return max(reproduce(e, args.golden, args.workers) for e in args.experiments)
     with tempfile.TemporaryDirectory(prefix="rrlbench-regress-") as tmp:
         fresh = Path(tmp) / "fresh"

@@ -128,7 +128,14 @@ def test_regress_fails_when_a_bc_plugin_learning_rate_changes(tmp_path):
     exp = tmp_path / "tiny.toml"
     exp.write_text(TINY)
     golden = tmp_path / "golden"
+    other = golden / "runs" / "expert_fetch-pick-place_sparse_s0_0123456789ab"  # another experiment's golden run
+    other.mkdir(parents=True)
+    (other / "summary.json").write_text("{}")
+    stale = golden / "runs" / "bc-e2e_fetch-pick-place_sparse_s0_000000000000"  # tiny's, from an older spec
+    stale.mkdir()
     assert regress("--golden", str(golden), "--experiments", str(exp), "--regenerate", "--workers", "1").returncode == 0
+    assert (other / "summary.json").read_text() == "{}" and not stale.exists()  # only tiny's runs were rebuilt
+    shutil.rmtree(other)
     same = regress("--golden", str(golden), "--experiments", str(exp), "--workers", "1")
     assert same.returncode == 0, same.stdout + same.stderr
     # The same plugin with another default learning rate, shadowing the real one on the path.

@@ -138,3 +138,26 @@ def test_live_ram_steps_exactly_like_the_packages_ram_copy():
             else:
                 assert np.array_equal(x[0], y[0]) and x[1:] == y[1:]
     env.close()
+
+
+def test_every_emulator_starts_from_the_same_state():
+    """Envs alive together, and one made after they closed, reset to the same emulator state and
+    play the same inputs identically (cynes' own boot differs between instances: mario_start.py)."""
+    from harness.envs import mario_start
+
+    assert mario_start.start_state() is not None  # made with the installed package versions
+    first, second = mario.make_env("dense"), mario.make_env("dense")
+    traces = [trace(first, scripted), trace(second, scripted)]
+    first.close()
+    second.close()
+    third = mario.make_env("dense")
+    traces.append(trace(third, scripted))
+    third.close()
+    for other in traces[1:]:
+        assert len(other) == len(traces[0])
+        for x, y in zip(traces[0], other, strict=True):
+            if isinstance(x, np.ndarray):
+                assert np.array_equal(x, y)
+            else:
+                assert np.array_equal(x[0], y[0]) and x[1:] == y[1:]
+    assert traces[0][0][1]["time"] == 400

@@ -18,7 +18,7 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from harness.envs import mario_ram
+from harness.envs import mario_ram, mario_start
 
 FAMILY = "mario-1-1"
 REWARDS = ("dense", "sparse", "none")
@@ -136,6 +136,7 @@ def make_env(reward: str, pre: Preprocess = Preprocess()) -> gym.Env:
         warnings.simplefilter("ignore")
         env = gym.make(ENV_ID, disable_env_checker=True, max_episode_steps=None)
     mario_ram.install(env)  # RAM read where it is read, not copied after every frame: same values
+    mario_start.install(env)  # every instance resets to the same emulator state (mario_start.py)
     env = JoypadSpace(env, SIMPLE_MOVEMENT)
     if pre.frame_skip > 1:
         env = gym.wrappers.MaxAndSkipObservation(env, skip=pre.frame_skip)
