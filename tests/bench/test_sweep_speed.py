@@ -1,4 +1,9 @@
-"""Sweep throughput through the CLI: 1 and 2 local workers, and Ray (on loopback) with 1 and 2."""
+"""Sweep throughput through the CLI: 1 and 2 local workers, and Ray (on loopback) with 1 and 2.
+
+Runs of 100 expert episodes (about 7 s each here): long enough that the fixed cost of a sweep
+(spawning the pool's workers, each importing torch and MuJoCo: about 4 s) weighs as it does in a
+real sweep, whose runs last minutes. The report `reproduce` ends with is skipped (--no-report).
+"""
 
 import itertools
 
@@ -17,7 +22,7 @@ algorithms = ["expert"]
 env = "fetch-pick-place"
 rewards = ["sparse"]
 [profiles.quick]
-episodes = 40
+episodes = 100
 """
 
 
@@ -41,6 +46,7 @@ def test_sweep_throughput(benchmark, tmp_path, executor, workers):
             executor,
             "--results",
             next(fresh),
+            "--no-report",
             private_net=executor == "ray",
         )
         assert out.returncode == 0, out.stderr
