@@ -108,7 +108,8 @@ def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> l
     elif _versions(base) != _versions(cand):
         note = "package versions differ"
     elif other_cpu:
-        note = f"made on another CPU ({_cpu(base)} against {_cpu(cand)}): compared within tolerances.other_cpu"
+        cpus = (_cpu(base) or "not recorded", _cpu(cand) or "not recorded")
+        note = f"made on another CPU ({cpus[0]} against {cpus[1]}): compared within tolerances.other_cpu"
     common = {
         "algorithm": base.cell[0], "env": base.cell[1], "reward": base.cell[2], "seed": base.spec["seed"],
         "budget_unit": base.budget[0], "budget": base.budget[1], "same_spec": "yes" if same_spec else "no",

@@ -62,6 +62,9 @@ def pytest_terminal_summary(terminalreporter) -> None:
         _write_bench_md(path, rows)
 
 
+PROFILES = "## Where the time goes"
+
+
 def _write_bench_md(path: str, rows: list[tuple[str, float, float, float, str]]) -> None:
     """results/BENCH.md: the latest table, with the machine it came from."""
     from harness.provenance import provenance
@@ -81,5 +84,11 @@ def _write_bench_md(path: str, rows: list[tuple[str, float, float, float, str]])
         *(f"| {w} | {n:.4g} | {d:.4g} | {r:.2f} | {g} | {_goal_met(r, g)} |" for w, n, d, r, g in rows),
         "",
     ]
+    kept = ""  # the hand-written profiles after the table: what the numbers mean stays with them
+    if os.path.exists(path):
+        with open(path) as f:
+            old = f.read()
+        if PROFILES in old:
+            kept = old[old.index(PROFILES) :]
     with open(path, "w") as f:
-        f.write("\n".join(lines))
+        f.write("\n".join(lines) + ("\n" + kept if kept else ""))
