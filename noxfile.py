@@ -1,4 +1,4 @@
-"""Sessions for CI and users: tests, lint, smoke, regress, golden, bench, report, reproduce-<experiment>.
+"""Sessions for CI and users: tests, slow, lint, smoke, regress, golden, bench, report, reproduce-<experiment>.
 
 Every session installs from constraints.txt, the exact versions tested (torch 2.13.0 CPU build).
 """
@@ -25,6 +25,13 @@ def tests(session: nox.Session) -> None:
     """The whole default test suite (benchmarks excluded: `bench` runs them)."""
     install(session)
     session.run("pytest", *session.posargs)
+
+
+@nox.session(python=PYTHON)
+def slow(session: nox.Session) -> None:
+    """The slow tests the default run leaves out (killed sweeps and workers, Ray, resumes); CI runs them."""
+    install(session)
+    session.run("pytest", "-m", "slow and not bench", *session.posargs)
 
 
 @nox.session(python=PYTHON)

@@ -122,6 +122,7 @@ def test_one_worker_a3c_is_deterministic(a3c_runs):
     assert [{k: v for k, v in r.items() if k != "wall_s"} for r in rows1] == [{k: v for k, v in r.items() if k != "wall_s"} for r in rows2]
 
 
+@pytest.mark.slow
 def test_a3c_icm_with_two_workers_and_no_extrinsic_reward(tmp_path):
     summary, rows = _run(tmp_path, "a3c-icm", "none", "--set", "workers=2")
     assert summary["env_steps"] >= 200
@@ -130,6 +131,7 @@ def test_a3c_icm_with_two_workers_and_no_extrinsic_reward(tmp_path):
     assert float(rows[0]["return_int"]) > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("fault", "message"), [("raise", "injected emulator fault"), ("kill", "killed by signal 9")])
 def test_a_dying_worker_fails_the_run_with_its_error(tmp_path, fault, message):
     r = cli(

@@ -124,6 +124,7 @@ def regress(*args: str, pythonpath: Path | None = None) -> subprocess.CompletedP
     return subprocess.run([sys.executable, "-m", "harness.regress", *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
 
 
+@pytest.mark.slow
 def test_regress_fails_when_a_bc_plugin_learning_rate_changes(tmp_path):
     exp = tmp_path / "tiny.toml"
     exp.write_text(TINY)

@@ -68,6 +68,7 @@ counter = { config = { delay = 0.15 } }
 """
 
 
+@pytest.mark.slow
 def test_sweep_killed_at_several_points_loses_nothing(tmp_path):
     exp = tmp_path / "sweep.toml"
     exp.write_text(SWEEP)
@@ -96,6 +97,7 @@ BC = ["bc-separate", "--env", "fetch-pick-place", "--eval-every", "4", "--eval-e
       "--episodes", "40", "--set", "approach_episodes=20", "--set", "manipulate_episodes=10", "--set", "retract_episodes=10"]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_bc_run_killed_midway_resumes_to_the_same_numbers(tmp_path):
     whole = cli("run", *BC, "--results", str(tmp_path / "whole"))
     assert whole.returncode == 0, whole.stderr
@@ -177,6 +179,7 @@ def test_unsafe_plugin_names_never_become_folders(tmp_path):
     assert not (tmp_path / "escape").exists()
 
 
+@pytest.mark.slow
 def test_pool_workers_end_with_a_killed_sweep(tmp_path):
     exp = tmp_path / "slow.toml"
     exp.write_text(SWEEP.replace("delay = 0.15", "delay = 0.5").replace("episodes = 6", "episodes = 10"))

@@ -7,7 +7,10 @@ import pytest
 from conftest import cli, private_net_available
 
 pytest.importorskip("ray")
-pytestmark = pytest.mark.skipif(not private_net_available(), reason="needs `unshare -n` (root) to keep Ray on loopback")
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not private_net_available(), reason="needs `unshare -n` (root) to keep Ray on loopback"),
+]
 
 SWEEP = """name = "ray-vs-local"
 seeds = 2

@@ -186,6 +186,7 @@ def test_recording_does_not_change_what_is_learned(tmp_path):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
+@pytest.mark.slow
 def test_record_options_turn_rollouts_down_and_off(tmp_path):
     base = ["run", "bc-separate", "--env", "fetch-pick-place", "--episodes", "12", "--eval-every", "6", "--eval-episodes", "3"]
     base += [a for k, v in FAST.items() for a in ("--set", f"{k}={v}")]
@@ -247,6 +248,7 @@ BC = ["bc-separate", "--env", "fetch-pick-place", "--eval-every", "4", "--eval-e
       "--episodes", "40", "--set", "approach_episodes=20", "--set", "manipulate_episodes=10", "--set", "retract_episodes=10"]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_killed_run_keeps_its_recording_and_resumes_into_a_second_part(tmp_path):
     res = tmp_path / "results"
     proc = popen("run", *BC, "--results", str(res))

@@ -170,6 +170,7 @@ def test_every_mode_decides_every_decide_every_steps(behaviours, tmp_path):
     assert "H" not in rows(folder)[-1]["sequence"]  # no scripted hold in this mode
 
 
+@pytest.mark.slow
 def test_without_a_checkpoint_the_run_trains_its_behaviours_first(tmp_path):
     out, folder = execute(tmp_path, "temporal-cortex", "sparse", episodes=2, eval_every=2, workers=1, **CX_FAST)
     assert out.summary["behaviours"] == "trained in this run (behaviours/)"
