@@ -370,7 +370,6 @@ def evaluate(
                     obs, _, terminated, truncated, info = env.step(int(logits.argmax(-1).item()))
                     done = terminated or truncated
                 rec.outcome(success=float(bool(info.get("is_success", 0.0))), **{"return": env.ret})
-                env.record = NULL_ROLLOUT
             wins += bool(info.get("is_success", 0.0))
             returns.append(env.ret)
             agree.append(agreement(env.trace, env.phases))

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 
 from harness import cli
-from harness.spec import load_experiment
+from harness.spec import cell_prefix, load_experiment
 
 GOLDEN = Path("results/golden")
 EXPERIMENTS = ("references", "fig11", "fig12")  # fig11's a3c rows are judged with tolerances
@@ -29,7 +29,7 @@ def forget(golden: Path, experiment: str) -> None:
     """Remove one experiment's runs and tables from the golden store, and nothing of the others'
     (`--regenerate --experiments fig11` rebuilds fig11 alone)."""
     exp = load_experiment(experiment)
-    prefixes = tuple(f"{algorithm}_{env}_{reward}_s" for algorithm, env, reward in exp.cells())
+    prefixes = tuple(cell_prefix(*cell) for cell in exp.cells())
     runs = golden / "runs"
     for folder in sorted(runs.iterdir()) if runs.is_dir() else ():
         if folder.name.startswith(prefixes):

@@ -25,7 +25,7 @@ from scipy import stats
 
 from harness import registry as registry_mod
 from harness.errors import InputError
-from harness.spec import PROFILES, Experiment, RunSpec, builtin_experiments, load_experiment, resolve, run_id
+from harness.spec import PROFILES, Experiment, RunSpec, builtin_experiments, cell_prefix, load_experiment, resolve, run_id
 from harness.store import FAILED, METRICS, SPEC, Store, atomic_write_text
 
 BOOTSTRAP_SEED = 12345
@@ -236,7 +236,7 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
                 continue
             base = resolved.to_dict() if resolved else template.to_dict()
             spec = {**base, "seed": seed}
-            rid = run_id(RunSpec(**spec)) if resolved else f"{template.algorithm}_{template.env}_{template.reward}_s{seed}_?"
+            rid = run_id(RunSpec(**spec)) if resolved else f"{cell_prefix(template.algorithm, template.env, template.reward)}{seed}_?"
             complete.append(Run(rid, spec, "missing"))
     matched_by = "run id" if all(res is not None for _, res in expected) else "settings"
     cells = list(dict.fromkeys((t.algorithm, t.env, t.reward) for t, _ in expected))

@@ -150,11 +150,16 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
     return resolved, config
 
 
+def cell_prefix(algorithm: str, env: str, reward: str) -> str:
+    """The start of every run id of one cell (algorithm, env, reward), before the seed."""
+    return f"{algorithm}_{env}_{reward}_s"
+
+
 def run_id(resolved: RunSpec) -> str:
     """Stable id of a resolved spec: readable prefix, then a hash of every field."""
     canonical = json.dumps(resolved.to_dict(), sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:12]
-    return f"{resolved.algorithm}_{resolved.env}_{resolved.reward}_s{resolved.seed}_{digest}"
+    return f"{cell_prefix(resolved.algorithm, resolved.env, resolved.reward)}{resolved.seed}_{digest}"
 
 
 def parse_sets(pairs: list[str]) -> dict[str, str]:
