@@ -269,3 +269,26 @@ def test_recording_draws_the_chosen_behaviour_per_step(cortex_runs):
     assert len(data["/world/r0/gripper"]) >= len(seqs) * fetch.EPISODE_STEPS
     rewards = [r for r in data["/rollouts/r0/reward"] if r["episode"] == seqs[-1]["episode"]]
     assert len(rewards) == fetch.EPISODE_STEPS
+
+
+def test_recorded_behaviour_is_the_choice_and_scripted_phase_the_detectors(behaviours, tmp_path):
+    """With known-good heads and a wrong second choice (retract in the manipulate phase), the chosen
+    behaviour and the scripted phase differ and both change: each entity must hold its own."""
+    from test_telemetry import read
+
+    from harness.telemetry import Recording, RecordOptions
+
+    env = ExpertHeads()(tc.SequencerEnv("dense", tc.load_behaviours(behaviours, 128), 5, run_seed=0, workers=1))
+    recording = Recording(tmp_path, "cortex-rec", fetch.FAMILY, RecordOptions(), 0, ("behaviour", "scripted_phase"))
+    with recording.rollout(0, 0, episode=0, env_step=0) as rec:
+        env.begin(7, rec)
+        for choice in (0, 2, 1):
+            env.step(choice)
+    recording.close()
+    chosen = [tc.NAMES[c] for c in env.trace]
+    scripted = [fetch.Phase(p).name.lower() for p in env.phases]
+    assert chosen != scripted and len(set(chosen)) > 1 and len(set(scripted)) > 1
+    data = read(recording.path)
+    for name, per_step in (("behaviour", chosen), ("scripted_phase", scripted)):
+        got = [(r["rollout_step"], r["StateChange:state"][0]) for r in data[f"/rollouts/r0/{name}"]]
+        assert got == changes(per_step), name
