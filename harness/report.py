@@ -208,10 +208,13 @@ def _matches(template: RunSpec, resolved: RunSpec | None, spec: dict[str, Any], 
 
 
 def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, runs: list[Run] | None = None) -> ExperimentRuns:
-    """The experiment's runs in the store, under the given profile or the one with most runs stored."""
+    """The experiment's runs in the store, under the given profile or the one with most runs stored
+    (on a tie, where two profiles name the same specs: the experiment's default profile, as
+    `reproduce` without --profile would, then the larger budget)."""
     runs = stored_runs(root) if runs is None else runs
     reg = registry_mod.load()
-    candidates = [profile] if profile else sorted(exp.profiles, key=lambda p: PROFILES.index(p) if p in PROFILES else -1, reverse=True)
+    order = sorted(exp.profiles, key=lambda p: PROFILES.index(p) if p in PROFILES else -1, reverse=True)
+    candidates = [profile] if profile else sorted(order, key=lambda p: p != exp.default_profile)
     best: tuple[int, str, list[tuple[RunSpec, RunSpec | None]], list[Run]] | None = None
     for name in candidates:
         if name not in exp.profiles:

@@ -254,3 +254,11 @@ def test_cortex_report_judges_the_public_code_claims_and_draws_both_rewards(tmp_
     layout = report.LAYOUTS["cortex"]
     assert layout.panels == "reward" and layout.reference == ("bc-e2e", "sparse")
     assert (root / "figures" / "cortex" / "cortex.png").is_file()
+
+
+def test_profiles_naming_the_same_specs_resolve_to_the_default_profile():
+    """references' quick and thesis profiles give the same run ids: the committed store's runs are
+    reported under the default profile, as `reproduce references` writes them, not the other one."""
+    exp = load_experiment("references")
+    assert exp.default_profile == "quick"
+    assert report.experiment_runs(Path(__file__).parents[1] / "results", exp).profile == "quick"
