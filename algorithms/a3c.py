@@ -254,9 +254,9 @@ def worker(rank: int, seed: int, problem: Problem, shared: Shared, budget: int, 
         torch.set_num_threads(1)
         torch.manual_seed(seed * 1_000 + rank)
         _train_worker(rank, problem, shared, budget, every)
-        shared.messages.put(("exit", rank, None))
+        shared.messages.put(("exit", rank, 0, None))
     except Exception:
-        shared.messages.put(("error", rank, traceback.format_exc()))
+        shared.messages.put(("error", rank, 0, traceback.format_exc()))
         raise SystemExit(1) from None
 
 
@@ -331,15 +331,15 @@ def _train_worker(rank: int, problem: Problem, shared: Shared, budget: int, ever
         with shared.counter.get_lock():
             before = shared.counter.value
             shared.counter.value = after = before + steps
-        shared.messages.put(("update", rank, stats))
+        shared.messages.put(("update", rank, after, stats))
         if done:
             figures = problem.finished(info, ep_steps, ep_ret)
-            shared.messages.put(("episode", rank, {**figures, "return_int": ep_int} if bonus is not None else figures))
+            shared.messages.put(("episode", rank, after, {**figures, "return_int": ep_int} if bonus is not None else figures))
             obs, _ = env.reset()
             x = problem.inputs(obs)
             state, ep_steps, ep_ret, ep_int = local.initial_state(), 0, 0.0, 0.0
         if after // every > before // every or after >= budget:
-            shared.messages.put(("snapshot", after, snapshot(shared.model, shared.bonus)))
+            shared.messages.put(("snapshot", rank, after, snapshot(shared.model, shared.bonus)))
 
 
 # ---------------------------------------------------------------- evaluation worker
@@ -445,41 +445,83 @@ def hogwild(ctx: RunContext, problem: Problem) -> Iterator[tuple[int, int, dict[
         p.start()
     try:
         yield 0, 0, weights(initial), {}
-        episodes: list[dict[str, Any]] = []
-        losses: list[dict[str, float]] = []
-        finished, last = 0, 0
+
+        def get() -> tuple[str, int, int, Any]:
+            while True:
+                try:
+                    return shared.messages.get(timeout=POLL_S)
+                except queue.Empty:
+                    _check_alive(procs, exited)
+
         exited: set[int] = set()
-        while len(exited) < len(procs):
-            try:
-                kind, who, body = shared.messages.get(timeout=POLL_S)
-            except queue.Empty:
-                _check_alive(procs, exited)
-                continue
-            if kind == "error":
-                # One line for the terminal; the worker's traceback is the cause, kept in failed.json.
-                raise RuntimeError(f"A3C worker {who} failed: {body.strip().splitlines()[-1]}") from WorkerError(body)
-            if kind == "exit":
-                exited.add(who)
-            elif kind == "update":
-                losses.append(body)
-            elif kind == "episode":
-                episodes.append(body)
-                finished += 1
-            elif kind == "snapshot" and who > last:
-                last = who
-                yield who, finished, weights(body), {**problem.train_figures(episodes), **_means(losses)}
-                episodes, losses = [], []
-        for p in procs:
-            p.join(timeout=30)
-        steps = shared.counter.value
-        if steps > last:
-            yield steps, finished, weights(snapshot(model, bonus)), {**problem.train_figures(episodes), **_means(losses)}
+        for step, finished, body, figures in collect(get, exited, len(procs), budget, problem):
+            yield step, finished, weights(body), figures
     finally:
         shared.stop.set()
         for p in procs:
             if p.is_alive():
                 p.terminate()
             p.join(timeout=5)
+
+
+def collect(
+    get: Callable[[], tuple[str, int, int, Any]], exited: set[int], workers: int, budget: int, problem: Problem
+) -> Iterator[tuple[int, int, dict[str, Any], dict[str, float]]]:
+    """The learning curve's rows from the workers' messages (kind, rank, shared step, body), until
+    every worker has exited: (step, episodes so far, weights snapshot, training figures).
+
+    Several workers may pass the budget (each ends the segment it started); the last row is the
+    newest of their snapshots and waits until all have exited, so no episode or loss comes after
+    it (a worker stops only once some worker's update has passed the budget and sent its snapshot)."""
+    tally = Tally(problem)
+    last = 0
+    final: tuple[int, dict[str, Any]] | None = None
+    while len(exited) < workers:
+        kind, who, step, body = get()
+        if kind == "error":
+            # One line for the terminal; the worker's traceback is the cause, kept in failed.json.
+            raise RuntimeError(f"A3C worker {who} failed: {body.strip().splitlines()[-1]}") from WorkerError(body)
+        if kind == "exit":
+            exited.add(who)
+        elif kind in ("update", "episode"):
+            tally.add(kind, step, body)
+        elif kind == "snapshot" and step >= budget:
+            if final is None or step > final[0]:
+                final = (step, body)
+        elif kind == "snapshot" and step > last:
+            last = step
+            yield step, tally.upto(step), body, tally.figures()
+    if final is not None and final[0] > last:
+        yield final[0], tally.upto(None), final[1], tally.figures()
+
+
+class Tally:
+    """Training figures for the rows of the learning curve, by the shared step count each episode
+    and update was counted at: a row at step S has what was counted at or before S and had not been
+    reported yet. Messages of different workers can arrive out of order; one that arrives after
+    the row it belongs to goes into the next."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self.pending: list[tuple[int, str, Any]] = []
+        self.taken: list[tuple[int, str, Any]] = []
+        self.finished = 0
+
+    def add(self, kind: str, step: int, body: Any) -> None:
+        self.pending.append((step, kind, body))
+
+    def upto(self, step: int | None) -> int:
+        """Take what was counted at or before `step` (everything when None); returns the episodes
+        reported so far, this row included."""
+        self.taken = [m for m in self.pending if step is None or m[0] <= step]
+        self.pending = [m for m in self.pending if step is not None and m[0] > step]
+        self.finished += sum(kind == "episode" for _, kind, _ in self.taken)
+        return self.finished
+
+    def figures(self) -> dict[str, float]:
+        episodes = [body for _, kind, body in self.taken if kind == "episode"]
+        losses = [body for _, kind, body in self.taken if kind == "update"]
+        return {**self.problem.train_figures(episodes), **_means(losses)}
 
 
 class WorkerError(Exception):

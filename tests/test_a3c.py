@@ -57,6 +57,60 @@ def test_advantages_with_lambda_one_are_n_step_returns_minus_values():
     torch.testing.assert_close(one_step, rewards + 0.9 * torch.tensor([0.4, 0.3, 1.0]) - values)
 
 
+def curve(messages: list[tuple[str, int, int, object]], workers: int = 2, budget: int = 100) -> list[tuple[int, int, object, dict[str, float]]]:
+    """The rows `a3c.collect` makes of workers' messages arriving in the given order."""
+    stream = iter(messages)
+    return list(a3c.collect(lambda: next(stream), set(), workers, budget, a3c.Problem("dense", a3c.A3CConfig())))
+
+
+def episode(progress: float) -> dict[str, float]:
+    return {"progress": progress, "ret": 0.0}
+
+
+def test_the_last_row_waits_for_every_worker_past_the_budget():
+    # Worker 0 passes the budget at 100, worker 1 ends the segment it had started at 130; worker
+    # 1's episode reaches the queue before worker 0's snapshot. Each row gets what was counted up
+    # to its step, the last row everything else, and it is the newest snapshot.
+    rows = curve(
+        [
+            ("episode", 0, 100, episode(0.1)),
+            ("episode", 1, 130, episode(0.3)),
+            ("snapshot", 0, 100, "w100"),
+            ("exit", 0, 0, None),
+            ("snapshot", 1, 130, "w130"),
+            ("exit", 1, 0, None),
+        ]
+    )
+    assert [(step, n, w) for step, n, w, _ in rows] == [(130, 2, "w130")]
+    assert rows[0][3]["train_progress_mean"] == pytest.approx(0.2)
+
+
+def test_rows_take_episodes_by_the_step_they_were_counted_at():
+    # Worker 1's episode counted at 60 arrives before the row at 50 and belongs to the next one;
+    # worker 0's counted at 40 arrives after the row at 50 and goes into the next row.
+    rows = curve(
+        [
+            ("update", 1, 60, {"loss": 2.0}),
+            ("episode", 1, 60, episode(0.6)),
+            ("update", 0, 50, {"loss": 1.0}),
+            ("snapshot", 0, 50, "w50"),
+            ("episode", 0, 40, episode(0.4)),
+            ("exit", 1, 0, None),
+            ("snapshot", 0, 100, "w100"),
+            ("exit", 0, 0, None),
+        ],
+        budget=100,
+    )
+    assert [(step, n, w) for step, n, w, _ in rows] == [(50, 0, "w50"), (100, 2, "w100")]
+    assert rows[0][3] == {"loss": 1.0}
+    assert rows[1][3]["loss"] == 2.0 and rows[1][3]["train_progress_mean"] == pytest.approx(0.5)
+
+
+def test_a_worker_error_stops_the_curve_with_its_last_line():
+    with pytest.raises(RuntimeError, match="A3C worker 1 failed: ValueError: bad"):
+        curve([("error", 1, 0, "Traceback ...\nValueError: bad\n")])
+
+
 def test_intrinsic_reward_falls_on_a_transition_it_has_been_trained_on():
     env = mario.make_env("none")
     obs, _ = env.reset(seed=0)
