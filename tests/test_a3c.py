@@ -57,7 +57,10 @@ def test_advantages_with_lambda_one_are_n_step_returns_minus_values():
     torch.testing.assert_close(one_step, rewards + 0.9 * torch.tensor([0.4, 0.3, 1.0]) - values)
 
 
-def curve(messages: list[tuple[str, int, int, object]], workers: int = 2, budget: int = 100) -> list[tuple[int, int, object, dict[str, float]]]:
+Row = tuple[int, int, object, dict[str, float]]
+
+
+def curve(messages: list[tuple[str, int, int, object]], workers: int = 2, budget: int = 100) -> list[Row]:
     """The rows `a3c.collect` makes of workers' messages arriving in the given order."""
     stream = iter(messages)
     return list(a3c.collect(lambda: next(stream), set(), workers, budget, a3c.Problem("dense", a3c.A3CConfig())))
