@@ -7,13 +7,15 @@ from __future__ import annotations
 
 import os
 import tempfile
+from pathlib import Path
 
 import nox
 
 nox.options.sessions = ["tests", "lint", "smoke"]
 nox.options.reuse_venv = "yes"
 PYTHON = "3.11"
-EXPERIMENTS = ("references", "fig11", "fig12")
+# Every built-in experiment (harness/experiments/NAME.toml): smoke runs them all, regress covers them all.
+EXPERIMENTS = tuple(sorted(p.stem for p in Path(__file__).parent.joinpath("harness", "experiments").glob("*.toml")))
 
 
 def install(session: nox.Session) -> None:
@@ -36,9 +38,11 @@ def slow(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def lint(session: nox.Session) -> None:
-    session.install("-c", "constraints.txt", "ruff")
+    """ruff (style, imports, format) and mypy (types, over the whole package: [tool.mypy] in pyproject.toml)."""
+    install(session)
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
+    session.run("mypy")
 
 
 @nox.session(python=PYTHON)
@@ -72,7 +76,7 @@ def report(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def regress(session: nox.Session) -> None:
-    """Rerun the smoke profiles into a fresh store and compare with results/golden (fails on any move)."""
+    """Rerun every experiment's smoke profile into a fresh store and compare with results/golden (fails on any move)."""
     install(session)
     session.run("python", "-m", "harness.regress", *session.posargs)
 

@@ -1,6 +1,7 @@
 """The intrinsic curiosity module (Pathak et al. 2017; thesis 3.2, eqs. 17-22); plugin `a3c-icm`.
 
-It plugs into the A3C loop of algorithms/a3c.py as its exploration bonus (the loop is not copied):
+It plugs into A3C's Hogwild loop (algorithms/hogwild.py), on A3C's Mario problem (algorithms/a3c.py),
+as its exploration bonus (the loop is not copied):
 
 - features phi(s) from a conv encoder of the same shape as the policy's (its own weights);
 - inverse model g(phi(s_t), phi(s_t+1)) -> logits of a_t, loss L_I = cross-entropy (eq. 19);
@@ -26,7 +27,7 @@ from torch.nn import functional as F
 
 from algorithms import a3c
 from harness.envs import mario
-from harness.plugin import Algorithm, RunContext
+from harness.plugin import Algorithm, InputError, RunContext
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class ICM(nn.Module):
 
 @dataclass
 class Curiosity:
-    """The bonus object the A3C loop calls (a3c.Bonus)."""
+    """The bonus object the Hogwild loop calls (hogwild.Bonus)."""
 
     config: ICMConfig
     module: ICM
@@ -86,8 +87,6 @@ def make(config: ICMConfig, reward: str) -> Curiosity:
 
 
 def check_config(config: ICMConfig) -> None:
-    from harness.errors import InputError
-
     a3c.check_config(config)
     if not 0 <= config.beta <= 1 or config.policy_weight <= 0 or config.eta < 0:
         raise InputError("beta must lie in [0, 1], policy_weight above 0 and eta at least 0")

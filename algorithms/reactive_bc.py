@@ -18,12 +18,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from harness import checkpoint
 from harness.envs import fetch
 from harness.envs.fetch import Phase
-from harness.errors import InputError
-from harness.plugin import Algorithm, RunContext, eval_seed, train_seed
-from harness.telemetry import NULL_ROLLOUT
+from harness.plugin import NULL_ROLLOUT, Algorithm, InputError, RunContext, eval_seed, load_checkpoint, save_checkpoint, train_seed
 
 Recorder = Callable[[int], Any]  # evaluation episode index -> its recorder (ctx.rollout)
 
@@ -100,7 +97,9 @@ class ReactiveNet(nn.Module):
     def forward(self, x: torch.Tensor, head: str) -> torch.Tensor:
         # The layers' own ops, called directly: the same maths as self.heads[head](self.features(x)),
         # without nn.Module's per-call overhead (~90 us of a ~0.8 ms update on this CPU).
-        first, second, out = self.features[0], self.features[2], self.heads[head]
+        first: nn.Linear = self.features[0]  # type: ignore[assignment]
+        second: nn.Linear = self.features[2]  # type: ignore[assignment]
+        out: nn.Linear = self.heads[head]  # type: ignore[assignment]
         h = F.elu(F.linear(x, first.weight, first.bias))
         h = F.elu(F.linear(h, second.weight, second.bias))
         return F.linear(h, out.weight, out.bias)
@@ -221,7 +220,7 @@ STAGE_KEYS = {"algorithm", "hidden", "stages_done", "frozen", "episodes", "env_s
 
 def load_stage_checkpoint(path: str) -> dict[str, Any]:
     """A checkpoint to start from (`init_from`): a stage-<name>.pt or checkpoint.pt of a BC run."""
-    ckpt = checkpoint.load(path)
+    ckpt = load_checkpoint(path)
     if not STAGE_KEYS <= set(ckpt):
         raise InputError(f"checkpoint {path} was not written by a behaviour-cloning run")
     return ckpt
@@ -302,14 +301,14 @@ def make_train(name: str):
         net = ReactiveNet(head_sizes(schedule), config.hidden)
         p, optimizer_state = start(ctx, name, net)
         env = fetch.make_env(spec.reward)
-        budgets = stage_budgets(config, schedule, spec.episodes)
+        budgets = stage_budgets(config, schedule, ctx.budget)
 
         def point(stage: str, heads: tuple[str, ...], loss: float | None) -> float:
             def record(j: int) -> Any:
                 note = f"stage {stage}, learned heads acting: {', '.join(heads)}, eval seed {eval_seed(spec.seed, j)}"
                 return ctx.rollout(j, episode=p.episodes, env_step=p.env_steps, note=note)
 
-            success = evaluate(env, net, heads, spec.seed, spec.eval_episodes, record)
+            success = evaluate(env, net, heads, spec.seed, ctx.eval_episodes, record)
             ctx.log(episode=p.episodes, env_step=p.env_steps, stage=stage, success_rate=success, train_mse=loss)
             return success
 
@@ -317,7 +316,7 @@ def make_train(name: str):
             state = {"algorithm": name, "hidden": config.hidden, "stages_done": p.stages_done, "frozen": p.frozen}
             state |= {"episodes": p.episodes, "env_steps": p.env_steps, "model": net.state_dict()}
             for file in files:  # stage checkpoints: what init_from starts from
-                checkpoint.save(ctx.run_dir / file, state)
+                save_checkpoint(ctx.run_dir / file, state)
             ctx.checkpoint(
                 state
                 | {"progress": dataclasses.asdict(p), "torch_rng": torch.get_rng_state()}
@@ -327,7 +326,7 @@ def make_train(name: str):
         if ctx.resume is None and p.todo and not p.stages_done:
             # Episode 0: the untrained controller, the baseline every learning curve starts from.
             p.success = point(p.todo[0], schedule.acting(schedule.stages.index(p.todo[0])), None)
-        while p.k < len(p.todo) and p.episodes < spec.episodes:
+        while p.k < len(p.todo) and p.episodes < ctx.budget:
             stage = p.todo[p.k]
             acting = schedule.acting(schedule.stages.index(stage))
             net.features.requires_grad_(not p.frozen)
@@ -336,11 +335,11 @@ def make_train(name: str):
             if optimizer_state is not None:  # resuming mid-stage
                 opt.load_state_dict(optimizer_state)
                 optimizer_state = None
-            while p.used < budgets[stage] and p.episodes < spec.episodes and p.success != 1.0:
+            while p.used < budgets[stage] and p.episodes < ctx.budget and p.success != 1.0:
                 steps, learned, loss_sum = train_episode(env, net, opt, stage, acting, train_seed(spec.seed, p.episodes))
                 p.used, p.episodes, p.env_steps = p.used + 1, p.episodes + 1, p.env_steps + steps
                 p.losses, p.labelled = p.losses + loss_sum, p.labelled + learned
-                if p.used % spec.eval_every == 0 or p.used == budgets[stage] or p.episodes == spec.episodes:
+                if p.used % ctx.eval_every == 0 or p.used == budgets[stage] or p.episodes == ctx.budget:
                     p.success = point(stage, acting, p.losses / p.labelled if p.labelled else None)
                     p.losses, p.labelled = 0.0, 0
                     save(opt)

@@ -2,7 +2,7 @@
 
 They train for zero steps: their whole budget is played on evaluation seeds, so their success rate
 (Fetch) or progress through the level (Mario, where random is the yardstick every curiosity claim
-is judged against: DESIGN.md section 6) is what the learners are read against.
+is judged against: docs/design.md, "Mario protocol (Fig. 11)") is what the learners are read against.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def play(ctx: RunContext, controller: fetch.Controller) -> dict:
     Each metrics row holds the running success rate and mean return over the episodes so far.
     """
     env = fetch.make_env(ctx.spec.reward)
-    unit, budget = ctx.spec.budget
+    unit, budget = ctx.spec.budget[0], ctx.budget
     every = ctx.spec.eval_every or budget
     episodes = steps = successes = 0
     total_return = 0.0
@@ -59,7 +59,7 @@ def play_mario(ctx: RunContext) -> dict:
     each metrics row holds the Mario figures over the episodes so far."""
     env = mario.make_env(ctx.spec.reward)
     rng = np.random.default_rng(ctx.spec.seed)
-    unit, budget = ctx.spec.budget
+    unit, budget = ctx.spec.budget[0], ctx.budget
     every = ctx.spec.eval_every or budget
     played: list[mario.Episode] = []
     steps, next_log = 0, every

@@ -6,26 +6,18 @@ pickled object, so loading one can never run code.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from harness.atomic import atomic_write
 from harness.errors import InputError
 from harness.store import CHECKPOINT  # noqa: F401  (a run's latest resumable state, in its run folder)
 
 
 def save(path: Path, data: dict[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(data, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda tmp: torch.save(data, tmp))
 
 
 def load(path: str | Path) -> dict[str, Any]:

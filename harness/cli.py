@@ -6,8 +6,6 @@ Exit codes: 0 success, 1 a run failed, 2 bad input (one sentence on stderr, no t
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import os
 import shlex
@@ -19,13 +17,15 @@ from pathlib import Path
 from typing import Any
 
 from harness import registry, runner
-from harness.envs import FAMILIES
+from harness.atomic import atomic_write_text
+from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError
-from harness.spec import RunSpec, builtin_experiments, load_experiment, parse_sets, resolve
-from harness.store import Store, atomic_write_text
+from harness.resolve import resolve
+from harness.spec import RunSpec, builtin_experiments, load_experiment, parse_sets
+from harness.store import Store
 from harness.telemetry import OPTION_KEYS, recording_files, split_options
 
-SUMMARY_FIELDS = ("episodes", "env_steps", "success_rate", "progress_mean", "progress_max", "flag_rate", "wall_s")
+SUMMARY_FIELDS = ("episodes", "env_steps", *headline_metrics(), "wall_s")  # the figures a run's line shows
 
 
 class Parser(argparse.ArgumentParser):
@@ -123,7 +123,7 @@ def build_parser() -> Parser:
 
 def cmd_list(args: argparse.Namespace) -> int:
     reg = registry.load()
-    data = {
+    data: dict[str, Any] = {
         "algorithms": {
             a.name: {"envs": {e: list(r) for e, r in a.envs.items()}, "budget_units": list(a.budget_units), "description": a.description}
             for a in sorted(reg.algorithms.values(), key=lambda a: a.name)
@@ -163,10 +163,9 @@ def describe(outcome: runner.Outcome, store: Store) -> str:
         return f"FAILED {outcome.run_id}: {outcome.error} (see {where / 'failed.json'})"
     if outcome.status == "pending":
         return f"PENDING {outcome.run_id}: not run yet, or unfinished"
+    summary = outcome.summary or {}
     figures = " ".join(
-        f"{k}={outcome.summary[k]:.3f}" if isinstance(outcome.summary[k], float) else f"{k}={outcome.summary[k]}"
-        for k in SUMMARY_FIELDS
-        if k in outcome.summary
+        f"{k}={summary[k]:.3f}" if isinstance(summary[k], float) else f"{k}={summary[k]}" for k in SUMMARY_FIELDS if k in summary
     )
     verb = "already complete, nothing to do:" if outcome.status == "skipped" else "done"
     return f"{verb} {outcome.run_id}: {figures} -> {where}"
@@ -205,30 +204,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1 if outcome.status == "failed" else 0
 
 
-TABLE_FIRST = ("episodes", "env_steps", "success_rate", "episodes_to_100", "progress_mean", "progress_max", "flag_rate")
-TABLE_LAST = ("wall_s", "error")
-TABLE_DROP = ("metrics_sha256",)
-
-
-def runs_table(outcomes: list[runner.Outcome], profile: str) -> str:
-    """One row per run of the sweep: its spec, status, summary figures (headline ones first) or error."""
-    rows: list[dict[str, Any]] = []
-    for o in outcomes:
-        row = {"run_id": o.run_id, "algorithm": o.spec.algorithm, "env": o.spec.env, "reward": o.spec.reward, "seed": o.spec.seed}
-        row |= {"profile": profile, "status": {"failed": "failed", "pending": "pending"}.get(o.status, "complete")}
-        figures = {k: v for k, v in (o.summary or {}).items() if k not in row and k not in TABLE_DROP and not isinstance(v, (dict, list))}
-        rows.append(row | figures | {"error": o.error or ""})
-    keys = {k for row in rows for k in row}
-    head = [k for k in rows[0] if k in ("run_id", "algorithm", "env", "reward", "seed", "profile", "status")] if rows else []
-    columns = head + [k for k in TABLE_FIRST if k in keys]
-    columns += sorted(keys - set(columns) - set(TABLE_LAST)) + list(TABLE_LAST)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buf.getvalue()
-
-
 def cmd_reproduce(args: argparse.Namespace) -> int:
     reg = registry.load()
     exp = load_experiment(args.experiment)
@@ -250,7 +225,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address, record=record)
     for o in outcomes:
         show(o, store)
-    atomic_write_text(tables / "runs.csv", runs_table(outcomes, profile))
+    atomic_write_text(tables / "runs.csv", runner.runs_table(outcomes, profile))
     count = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "failed", "pending")}
     summary = f"{count['done']} ran, {count['skipped']} already complete, {count['failed']} failed"
     if count["pending"]:
@@ -276,9 +251,10 @@ def show_report(name: str, verdicts: list[Any], store: Store) -> None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from harness import report
+    from harness.results import experiments_in
 
     store = Store(args.results)
-    experiments = [load_experiment(args.experiment)] if args.experiment else report.experiments_in(store.root)
+    experiments = [load_experiment(args.experiment)] if args.experiment else experiments_in(store.root)
     for exp in experiments:
         verdicts = report.report_experiment(store.root, exp, args.profile)
         print(f"{exp.name}:")

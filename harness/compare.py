@@ -13,14 +13,17 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import pandas as pd
 
+from harness.atomic import atomic_write_text
+from harness.envs import FAMILIES
 from harness.errors import InputError
-from harness.report import HEADLINE, Run, _fmt, mean_ci, stored_runs, to_csv, to_markdown
+from harness.results import Run, stored_runs
 from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
-from harness.store import atomic_write_text
+from harness.stats import mean_ci
+from harness.tables import format_cell, to_csv, to_markdown
 
 COLUMNS = (
     "algorithm", "env", "reward", "seed", "budget_unit", "budget", "metric", "baseline", "candidate", "difference",
@@ -66,6 +69,7 @@ def _tolerances_for(cells: set[tuple[str, str, str]], experiment: Experiment | N
 
 
 def _metrics_table(run: Run, ignore: tuple[str, ...]) -> pd.DataFrame:
+    assert run.folder is not None, f"{run.run_id} is not stored"  # only stored, complete runs are compared
     frame = pd.read_csv(run.folder / "metrics.csv", dtype=str, keep_default_na=False)  # text: exact comparison
     return frame.drop(columns=[c for c in ignore if c in frame.columns])
 
@@ -74,7 +78,7 @@ def _figures(run: Run, ignore: tuple[str, ...]) -> dict[str, Any]:
     return {k: v for k, v in run.summary.items() if k not in ignore and k != "run_id"}
 
 
-def _numeric(value: Any) -> bool:
+def _numeric(value: Any) -> TypeGuard[int | float]:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
@@ -115,7 +119,8 @@ def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> l
         "budget_unit": base.budget[0], "budget": base.budget[1], "same_spec": "yes" if same_spec else "no",
         "bit_identical": ("yes" if identical else "no") if expect_identical else "", "note": note,
     }  # fmt: skip
-    metrics = [m for m in HEADLINE.get(base.cell[1], ()) if m in bf or m in cf] or sorted(
+    family = FAMILIES.get(base.cell[1])
+    metrics = [m for m in (family.headline if family else ()) if m in bf or m in cf] or sorted(
         k for k in set(bf) | set(cf) if _numeric(bf.get(k, cf.get(k)))
     )
     rows = []
@@ -159,18 +164,25 @@ def _one_sided(run: Run, side: str) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def _in_experiment(experiment: Experiment, run: Run) -> bool:
+    """Whether a stored run is one of the experiment's: one of its cells, at a budget one of its
+    profiles gives that cell (any budget where a profile leaves it to the algorithm). Another
+    experiment's runs of the same cell at another budget (fig12's bc-e2e in cortex's grid) are not."""
+    budgets = {s.budget for p in experiment.profiles for s in experiment.runs(p, seeds=1) if (s.algorithm, s.env, s.reward) == run.cell}
+    return run.budget in budgets or any(amount is None for _, amount in budgets)
+
+
 def compare(baseline: Path, candidate: Path, experiment: Experiment | None = None) -> Comparison:
-    """Every run of either store (within the experiment's grid, if given), matched and judged."""
+    """Every run of either store (the experiment's runs only, if given), matched and judged."""
     sides = {}
     for name, root in (("baseline", baseline), ("candidate", candidate)):
         if not (root / "runs").is_dir():
             raise InputError(f"{name} {root} is not a results folder (it has no runs/ folder)")
         runs = stored_runs(root)
         if experiment is not None:
-            cells = set(experiment.cells())
-            runs = [r for r in runs if r.cell in cells]
+            runs = [r for r in runs if _in_experiment(experiment, r)]
         sides[name] = runs
-    index = {name: defaultdict(list) for name in sides}
+    index: dict[str, defaultdict[Key, list[Run]]] = {name: defaultdict(list) for name in sides}
     for name, runs in sides.items():
         for r in runs:
             index[name][key(r)].append(r)
@@ -219,7 +231,7 @@ def terminal_table(rows: list[dict[str, Any]]) -> str:
         "note",
     )
     heads = {"outside_interval": "outside_ci", "bit_identical": "bit_id"}
-    cells = [[heads.get(c, c) for c in cols]] + [[_fmt(r.get(c)) for c in cols] for r in rows]
+    cells = [[heads.get(c, c) for c in cols]] + [[format_cell(r.get(c)) for c in cols] for r in rows]
     widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]
     return "\n".join("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)).rstrip() for row in cells)
 

@@ -1,18 +1,38 @@
 """The plugin contract: what an algorithm declares, what it is handed, what it returns.
 
-A plugin module imports this file (and the env adapters) only: never the runner or the CLI.
+A plugin module imports, of the harness, only this module and the env adapters (`harness.envs`),
+besides other plugin modules (`algorithms.*`, `baselines.*`); everything it needs from the harness
+(the spec, errors, checkpoints, recordings, files in its run folder, other runs) comes through here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from harness.spec import RunSpec
-    from harness.telemetry import MetricsLog, NullRollout, Recording, Rollout
+from harness.atomic import atomic_write_text
+from harness.errors import InputError
+from harness.lifetime import exit_with_parent
+from harness.spec import RunSpec
+from harness.store import CHECKPOINT
+from harness.telemetry import NULL_ROLLOUT, MetricsLog, NullRollout, Recording, Rollout
+
+__all__ = [
+    "CHECKPOINT",
+    "NULL_ROLLOUT",
+    "Algorithm",
+    "Dependency",
+    "InputError",
+    "RunContext",
+    "RunSpec",
+    "eval_seed",
+    "exit_with_parent",
+    "load_checkpoint",
+    "save_checkpoint",
+    "train_seed",
+]
 
 
 @dataclass(frozen=True)
@@ -40,6 +60,23 @@ class Algorithm:
     # The per-step states (`rec.state` names) its rollouts log, drawn together in the recording's
     # state timeline (Fetch: the active behaviour; the temporal cortex adds the scripted phase).
     rollout_states: tuple[str, ...] = ("behaviour",)
+    # Other runs this one needs, by name (the temporal cortex: a finished bc-separate-freeze run):
+    # `needs(spec, config)` gives their specs; the runner runs them first, into the same store, and
+    # hands them over as `ctx.needs[name]`. None, or an empty dict: the run needs no other run.
+    needs: Callable[[RunSpec, Any], dict[str, RunSpec]] | None = None
+
+
+@dataclass(frozen=True)
+class Dependency:
+    """A finished run that another run needs: its folder holds its checkpoint.pt."""
+
+    run_id: str
+    folder: Path
+    summary: dict[str, Any]
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.folder / CHECKPOINT
 
 
 @dataclass
@@ -53,6 +90,26 @@ class RunContext:
     device: str = "cpu"
     resume: dict[str, Any] | None = None  # this run's last checkpoint, when an unfinished run continues
     recording: Recording | None = None  # the run's recording.rrd (None: recording off)
+    needs: dict[str, Dependency] = field(default_factory=dict)  # the finished runs `Algorithm.needs` named
+
+    @property
+    def budget(self) -> int:
+        """The run's budget, in `spec.budget`'s unit (a resolved spec always has one)."""
+        amount = self.spec.budget[1]
+        assert amount is not None, "RunContext.spec is resolved"
+        return amount
+
+    @property
+    def eval_every(self) -> int:
+        """Budget units between evaluation points (the whole budget when the spec gives none)."""
+        return self.spec.eval_every or self.budget
+
+    @property
+    def eval_episodes(self) -> int:
+        """Episodes per evaluation point; only for algorithms that take it (`default_eval_episodes`)."""
+        if self.spec.eval_episodes is None:
+            raise ValueError(f"{self.spec.algorithm} takes no eval_episodes")
+        return self.spec.eval_episodes
 
     def log(self, **row: Any) -> None:
         """Record one evaluation point: a row of metrics.csv, and its figures as time series."""
@@ -70,8 +127,6 @@ class RunContext:
         `record_rollouts`); for the others, and with recording off, `rec.active` is False and every
         call does nothing. Recording only reads values: it must never draw from an RNG the run uses.
         """
-        from harness.telemetry import NULL_ROLLOUT
-
         if self.recording is None:
             return NULL_ROLLOUT
         return self.recording.rollout(index, len(self.metrics.rows), episode, env_step, note)
@@ -82,12 +137,30 @@ class RunContext:
         The metrics rows written so far and the wall time are saved with it, so a resumed run's
         metrics.csv and wall_s carry on where the checkpoint left them.
         """
-        from harness import checkpoint
-
         meta = {"run_id": self.run_dir.name, "metrics_rows": len(self.metrics.rows), "wall_s": self.metrics.elapsed()}
         if self.recording is not None:
             meta["rollout_frame"] = self.recording.frame  # the resumed run's recording continues the frame count
-        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT, {**state, "resume_meta": meta})
+        save_checkpoint(self.run_dir / CHECKPOINT, {**state, "resume_meta": meta})
+
+    def write_text(self, name: str, text: str) -> Path:
+        """A file of the run's own (e.g. sequences.json) in its run folder, written atomically."""
+        path = self.run_dir / name
+        atomic_write_text(path, text)
+        return path
+
+
+def save_checkpoint(path: Path, data: dict[str, Any]) -> None:
+    """A dict of plain values and tensors, written atomically (harness/checkpoint.py)."""
+    from harness import checkpoint  # torch, imported when a run saves, not when plugins are listed
+
+    checkpoint.save(path, data)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint read back with `weights_only=True`; an unreadable one is an InputError."""
+    from harness import checkpoint
+
+    return checkpoint.load(path)
 
 
 # Episode seeds. Training and evaluation seeds are disjoint by construction (even / odd), and runs

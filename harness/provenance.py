@@ -24,7 +24,7 @@ def _git(*args: str) -> str | None:
 
 @cache
 def provenance() -> dict:
-    versions = {}
+    versions: dict[str, str | None] = {}
     for name in PACKAGES:
         try:
             versions[name] = version(name)

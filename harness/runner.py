@@ -9,10 +9,12 @@ writes its run folder, so DIR must be a path every Ray node sees (one machine, o
 
 from __future__ import annotations
 
+import csv
+import io
 import multiprocessing as mp
 import os
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -22,13 +24,14 @@ from typing import Any
 from tqdm import tqdm
 
 from harness import registry
-from harness.envs import FAMILIES
+from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError
 from harness.lifetime import exit_with_parent
-from harness.plugin import RunContext
+from harness.plugin import Dependency, RunContext
 from harness.provenance import provenance
-from harness.spec import RunSpec, resolve_config, run_id
-from harness.store import CHECKPOINT, METRICS, Store
+from harness.resolve import dependencies, needs, resolve_config
+from harness.spec import RunSpec, run_id
+from harness.store import CHECKPOINT, METRICS, REBUILT, Store
 from harness.telemetry import MetricsLog, Recording, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
@@ -62,8 +65,18 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     if done is not None:
         return Outcome(rid, spec, "skipped", done)
     notes = [f"{problem}; redoing the run"] if problem else []
-    algo = registry.load().algorithm(spec.algorithm)
+    reg = registry.load()
+    algo = reg.algorithm(spec.algorithm)
     config = resolve_config(algo, spec.config)
+    provided: dict[str, Dependency] = {}
+    for name, dep in needs(spec, reg).items():
+        got, dependency = provide(dep, root, device, record)
+        notes += [f"needs {got.run_id}: {note}" for note in got.notes]
+        if dependency is None:
+            error = f"the run it needs, {got.run_id}, failed: {got.error}"
+            store.fail(rid, error, "")
+            return Outcome(rid, spec, "failed", error=error, notes=tuple(notes))
+        provided[name] = dependency
     threads = _set_threads()
     folder = store.run_dir(rid)
     resume, metrics, frame = None, None, 0
@@ -86,10 +99,12 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     store.begin(rid, doc, resume=resume is not None)
     metrics = metrics or MetricsLog(folder / METRICS)
     recording = Recording(folder, rid, spec.env, record, frame, algo.rollout_states) if record.record else None
-    ctx = RunContext(spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume, recording=recording)
+    ctx = RunContext(
+        spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume, recording=recording, needs=provided
+    )
     try:
         figures = algo.train(ctx)
-        missing = [k for k in ("episodes", "env_steps", *FAMILIES[spec.env].summary_keys) if k not in figures]
+        missing = [k for k in ("episodes", "env_steps", *FAMILIES[spec.env].metric_names) if k not in figures]
         if missing:
             raise RuntimeError(f"{spec.algorithm} returned no {', '.join(missing)}")
     except Exception as exc:
@@ -105,6 +120,41 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     return Outcome(rid, spec, "done", store.summary(rid), notes=tuple(notes))
 
 
+def provide(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions = DEFAULT_RECORD) -> tuple[Outcome, Dependency | None]:
+    """A run another run needs, finished and with its checkpoint: run into the store if it is not
+    complete there. A complete run whose checkpoint.pt the store does not keep (committed stores
+    leave checkpoints out) is never overwritten: it is trained again, from the same spec and seed,
+    into DIR/rebuilt/, and a note says whether its figures match the stored ones."""
+    rid = run_id(spec)
+    store = Store(root)
+    stored = store.summary(rid)
+    if stored is not None and (store.run_dir(rid) / CHECKPOINT).is_file():
+        return Outcome(rid, spec, "skipped", stored), Dependency(rid, store.run_dir(rid), stored)
+    if stored is None:
+        out = execute(spec, root, device, record)
+        if out.status != "done" or out.summary is None:
+            return out, None
+        return out, Dependency(rid, store.run_dir(rid), out.summary)
+    rebuilt = Store(Path(root) / REBUILT)
+    out = execute(spec, str(rebuilt.root), device, record)
+    if out.status == "failed" or out.summary is None:
+        return out, None
+    same = _figures(out.summary) == _figures(stored)
+    match = "figures identical to the stored run's" if same else "figures DIFFER from the stored run's"
+    note = f"the store keeps no checkpoint of this complete run: trained again into {REBUILT}/ ({match})"
+    out = Outcome(out.run_id, spec, out.status, out.summary, out.error, (*out.notes, note))
+    return out, Dependency(rid, rebuilt.run_dir(rid), out.summary or {})
+
+
+def _figures(summary: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in summary.items() if k not in ("wall_s", "metrics_sha256")}
+
+
+def _provide(spec: RunSpec, root: str, device: str, record: RecordOptions) -> Outcome:
+    """`provide` as a pool or Ray task (its Outcome only: a Dependency is found again by the run that needs it)."""
+    return provide(spec, root, device, record)[0]
+
+
 # ---------------------------------------------------------------- sweeps
 
 
@@ -114,14 +164,19 @@ def _exit_with_parent(parent: int) -> None:
     exit_with_parent(parent)
 
 
-def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, record: RecordOptions) -> Iterator[Outcome]:
+Task = Callable[[RunSpec, str, str, RecordOptions], Outcome]
+
+
+def _local(
+    todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, record: RecordOptions, task: Task = execute
+) -> Iterator[Outcome]:
     if workers <= 1 or len(todo) <= 1:
         for _, spec in todo:
-            yield execute(spec, root, device, record)
+            yield task(spec, root, device, record)
         return
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(execute, spec, root, device, record): (rid, spec) for rid, spec in todo}
+        futures = {pool.submit(task, spec, root, device, record): (rid, spec) for rid, spec in todo}
         for fut in as_completed(futures):
             rid, spec = futures[fut]
             try:
@@ -134,8 +189,16 @@ def _local(todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str
 
 
 def _ray(
-    todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, address: str | None, record: RecordOptions
+    todo: list[tuple[str, RunSpec]],
+    root: str,
+    workers: int,
+    device: str,
+    address: str | None,
+    record: RecordOptions,
+    task: Task = execute,
+    keep: bool = False,
 ) -> Iterator[Outcome]:
+    """Runs as Ray tasks; a local instance started here is shut down at the end unless `keep`."""
     try:
         import ray
     except ImportError:
@@ -149,8 +212,8 @@ def _ray(
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         except Exception as exc:
             raise InputError(f"cannot start or reach Ray at {address or 'a new local instance'} ({type(exc).__name__}: {exc})") from None
-    task = ray.remote(num_cpus=1, num_gpus=1 if device == "cuda" else 0, max_retries=0)(execute)
-    pending = {task.remote(spec, root, device, record): (rid, spec) for rid, spec in todo}
+    remote = ray.remote(num_cpus=1, num_gpus=1 if device == "cuda" else 0, max_retries=0)(task)
+    pending = {remote.remote(spec, root, device, record): (rid, spec) for rid, spec in todo}
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
@@ -161,7 +224,7 @@ def _ray(
                 Store(root).fail(rid, f"its Ray task failed ({type(exc).__name__})", str(exc))
                 yield Outcome(rid, spec, "failed", error=f"its Ray task failed ({type(exc).__name__})")
     finally:
-        if started:
+        if started and not keep:
             ray.shutdown()
 
 
@@ -190,13 +253,68 @@ def sweep(
     progress: bool = True,
     record: RecordOptions = DEFAULT_RECORD,
 ) -> list[Outcome]:
-    """Run every spec (duplicates once), in spec order in the result; keeps going past failures."""
+    """Run every spec (duplicates once), in spec order in the result; keeps going past failures.
+
+    The runs they need (`Algorithm.needs`) go first, in waves, so that two runs needing the same
+    run never train it twice; their outcomes come back as notes of the runs that needed them."""
     root = str(Path(root).resolve())  # Ray workers and spawned processes may not share our cwd
     outcomes = {o.run_id: o for o in stored(specs, root)}
     todo = [(o.run_id, o.spec) for o in outcomes.values() if o.status != "skipped"]
-    runs = _ray(todo, root, workers, device, address, record) if executor == "ray" else _local(todo, root, workers, device, record)
-    with tqdm(total=len(todo), desc="runs", unit="run", disable=not progress or not todo, leave=False) as bar:
-        for outcome in runs:
-            outcomes[outcome.run_id] = outcome
-            bar.update()
+    waves = dependencies([spec for _, spec in todo], registry.load()) if todo else []
+    plan = [[(run_id(s), s) for s in wave] for wave in waves]
+    first = {rid for wave in plan for rid, _ in wave}
+    plan.append([(rid, spec) for rid, spec in todo if rid not in first])
+    total = sum(len(wave) for wave in plan)
+    ray_was_up = executor == "ray" and _ray_up()
+    try:
+        with tqdm(total=total, desc="runs", unit="run", disable=not progress or not todo, leave=False) as bar:
+            for i, wave in enumerate(plan):
+                task: Task = execute if i == len(plan) - 1 else _provide
+                if executor == "ray":
+                    runs = _ray(wave, root, workers, device, address, record, task, keep=True)
+                else:
+                    runs = _local(wave, root, workers, device, record, task)
+                for outcome in runs:
+                    if outcome.run_id in outcomes:
+                        outcomes[outcome.run_id] = outcome
+                    bar.update()
+    finally:
+        if executor == "ray" and not ray_was_up and _ray_up():
+            import ray
+
+            ray.shutdown()
     return list(outcomes.values())
+
+
+def _ray_up() -> bool:
+    try:
+        import ray
+    except ImportError:
+        return False
+    return bool(ray.is_initialized())
+
+
+# ---------------------------------------------------------------- the sweep's table
+
+TABLE_FIRST = ("episodes", "env_steps", *headline_metrics())
+TABLE_LAST = ("wall_s", "error")
+TABLE_DROP = ("metrics_sha256",)
+
+
+def runs_table(outcomes: list[Outcome], profile: str) -> str:
+    """One row per run of the sweep: its spec, status, summary figures (headline ones first) or error."""
+    rows: list[dict[str, Any]] = []
+    for o in outcomes:
+        row = {"run_id": o.run_id, "algorithm": o.spec.algorithm, "env": o.spec.env, "reward": o.spec.reward, "seed": o.spec.seed}
+        row |= {"profile": profile, "status": {"failed": "failed", "pending": "pending"}.get(o.status, "complete")}
+        figures = {k: v for k, v in (o.summary or {}).items() if k not in row and k not in TABLE_DROP and not isinstance(v, (dict, list))}
+        rows.append(row | figures | {"error": o.error or ""})
+    keys = {k for row in rows for k in row}
+    head = [k for k in rows[0] if k in ("run_id", "algorithm", "env", "reward", "seed", "profile", "status")] if rows else []
+    columns = head + [k for k in TABLE_FIRST if k in keys]
+    columns += sorted(keys - set(columns) - set(TABLE_LAST)) + list(TABLE_LAST)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()

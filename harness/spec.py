@@ -1,6 +1,7 @@
-"""Run and experiment specs: dataclasses, TOML loading, validation and stable run ids.
+"""Run and experiment specs: dataclasses, TOML loading, typed values and stable run ids.
 
-Everything is validated here, before anything runs, so bad input never reaches a plugin.
+Pure data: nothing here knows the plugins. Checking a spec against its algorithm and filling in
+the defaults is harness/resolve.py's job.
 """
 
 from __future__ import annotations
@@ -9,15 +10,12 @@ import dataclasses
 import hashlib
 import json
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from harness.errors import InputError
-from harness.plugin import Algorithm
-from harness.registry import Registry
 
 EXPERIMENTS = resources.files("harness") / "experiments"
 PROFILES = ("smoke", "quick", "thesis")
@@ -38,7 +36,8 @@ class RunSpec:
     config: dict[str, Any] = field(default_factory=dict)
 
     @property
-    def budget(self) -> tuple[str, int]:
+    def budget(self) -> tuple[str, int | None]:
+        """(unit, amount); the amount is None until the spec is resolved (then never)."""
         return ("episodes", self.episodes) if self.episodes is not None else ("steps", self.steps)
 
     def to_dict(self) -> dict[str, Any]:
@@ -48,7 +47,7 @@ class RunSpec:
 # ---------------------------------------------------------------- values
 
 
-def _positive(name: str, value: Any) -> int:
+def positive(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise InputError(f"{name} must be a whole number, got {value!r}")
     if value <= 0:
@@ -88,66 +87,6 @@ def coerce(key: str, kind: Any, value: Any, owner: str) -> Any:
             return value
         raise wrong
     raise InputError(f"config key {key!r} of {owner} has a type the harness cannot set ({kind})")
-
-
-def resolve_config(algo: Algorithm, overrides: dict[str, Any]) -> Any:
-    """The algorithm's config dataclass with `overrides` applied and type-checked."""
-    hints = typing.get_type_hints(algo.config)
-    names = [f.name for f in dataclasses.fields(algo.config)]
-    unknown = sorted(set(overrides) - set(names))
-    if unknown:
-        known = f"known keys: {', '.join(names)}" if names else "it takes no config keys"
-        raise InputError(f"unknown config key {unknown[0]!r} for {algo.name}; {known}")
-    typed = {k: coerce(k, hints[k], v, algo.name) for k, v in overrides.items()}
-    return algo.config(**typed)
-
-
-# ---------------------------------------------------------------- run specs
-
-
-def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
-    """Validate `spec` and fill in every default; returns the resolved spec and its config object."""
-    algo = registry.algorithm(spec.algorithm)
-    family = registry.env(spec.env)
-    if spec.env not in algo.envs:
-        raise InputError(f"{algo.name} does not run on {spec.env}; it runs on: {', '.join(algo.envs)}")
-    if spec.reward not in family.rewards:
-        raise InputError(f"unknown reward {spec.reward!r} for {spec.env}; known rewards: {', '.join(family.rewards)}")
-    if spec.reward not in algo.envs[spec.env]:
-        supported = ", ".join(algo.envs[spec.env])
-        raise InputError(f"{algo.name} does not support reward {spec.reward!r} on {spec.env}; it supports: {supported}")
-    if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
-        raise InputError(f"seed must be a whole number >= 0, got {spec.seed!r}")
-    if spec.episodes is not None and spec.steps is not None:
-        raise InputError("give a budget in episodes or in steps, not both")
-    unit, budget = spec.budget
-    if budget is None:
-        unit, budget = algo.budget_units[0], algo.default_budget
-    budget = _positive(unit, budget)
-    if unit not in algo.budget_units:
-        raise InputError(f"{algo.name} takes its budget in {' or '.join(algo.budget_units)}, not {unit}")
-    eval_every = spec.eval_every if spec.eval_every is not None else algo.default_eval_every
-    if eval_every is not None:
-        _positive("eval_every", eval_every)
-    eval_episodes = spec.eval_episodes
-    if eval_episodes is not None and algo.default_eval_episodes is None:
-        raise InputError(f"{algo.name} does not take eval_episodes")
-    eval_episodes = _positive("eval_episodes", eval_episodes) if eval_episodes is not None else algo.default_eval_episodes
-    config = resolve_config(algo, dict(spec.config))
-    if algo.validate is not None:
-        algo.validate(config)
-    resolved = RunSpec(
-        algorithm=spec.algorithm,
-        env=spec.env,
-        reward=spec.reward,
-        seed=spec.seed,
-        episodes=budget if unit == "episodes" else None,
-        steps=budget if unit == "steps" else None,
-        eval_every=eval_every,
-        eval_episodes=eval_episodes,
-        config=dataclasses.asdict(config),
-    )
-    return resolved, config
 
 
 def cell_prefix(algorithm: str, env: str, reward: str) -> str:
@@ -238,7 +177,7 @@ class Experiment:
         if name not in self.profiles:
             raise InputError(f"experiment {self.name} has no profile {name!r}; profiles: {', '.join(self.profiles)}")
         prof = self.profiles[name]
-        n_seeds = _positive("--seeds", seeds) if seeds is not None else prof.seeds or self.seeds
+        n_seeds = positive("--seeds", seeds) if seeds is not None else prof.seeds or self.seeds
         specs = []
         for grid in self.grids:
             for algorithm in grid.algorithms:
@@ -307,7 +246,11 @@ def _tolerances(data: Any, where: str) -> Tolerances:
             names = data[key]
             if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
                 raise InputError(f"tolerances.{key} of {where} must be a list of names")
-            out = dataclasses.replace(out, **{key: tuple(names)})
+            out = (
+                dataclasses.replace(out, approximate=tuple(names))
+                if key == "approximate"
+                else dataclasses.replace(out, ignore=tuple(names))
+            )
     return out
 
 
@@ -338,7 +281,7 @@ def parse_experiment(text: str, source: str) -> Experiment:
     for pname, p in _table(data["profiles"], f"profiles of {where}").items():
         p = dict(_table(p, f"profile {pname} of {where}"))
         description = p.pop("description", "")
-        n_seeds = _positive(f"seeds in profile {pname} of {where}", p.pop("seeds")) if "seeds" in p else None
+        n_seeds = positive(f"seeds in profile {pname} of {where}", p.pop("seeds")) if "seeds" in p else None
         per_algo = {
             a: _run_settings(s, f"profile {pname}.algorithms.{a}")
             for a, s in _table(p.pop("algorithms", {}), f"profile {pname}.algorithms").items()
@@ -349,7 +292,7 @@ def parse_experiment(text: str, source: str) -> Experiment:
     default = data.get("default_profile", "quick" if "quick" in profiles else next(iter(profiles)))
     if default not in profiles:
         raise InputError(f"default_profile {default!r} of {where} is not one of its profiles")
-    seeds = _positive(f"seeds in {where}", data.get("seeds", 1))
+    seeds = positive(f"seeds in {where}", data.get("seeds", 1))
     tolerances = _tolerances(data.get("tolerances", {}), where)
     return Experiment(str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source, tolerances)
 

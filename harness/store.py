@@ -1,49 +1,25 @@
-"""The results folder (DESIGN.md section 4): run folders, atomic writes, reading runs back.
+"""The results folder (docs/design.md, "The results store"): run folders, reading runs back.
 
-Every file is written to a temporary name in its own folder and renamed into place, so a reader
-never sees half a file. `summary.json` is written last: a run folder without it is unfinished.
+Every file is written through harness/atomic.py (a temporary name, then renamed into place), so a
+reader never sees half a file. `summary.json` is written last: a run folder without it is unfinished.
 """
 
 from __future__ import annotations
 
 import csv
 import hashlib
-import json
 import os
 import re
 import tempfile
 from pathlib import Path
 from typing import Any
 
+from harness.atomic import atomic_write_json, read_json
 from harness.errors import InputError
 
 SPEC, METRICS, SUMMARY, FAILED, CHECKPOINT = "spec.json", "metrics.csv", "summary.json", "failed.json", "checkpoint.pt"
+REBUILT = "rebuilt"  # DIR/rebuilt/: a store of runs trained again because another run needs their checkpoint
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: Path, data: Any) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
-
-
-def _read_json(path: Path) -> Any | None:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
 
 
 def file_sha256(path: Path) -> str:
@@ -101,7 +77,7 @@ class Store:
         folder = self.run_dir(run_id)
         if not (folder / SUMMARY).exists():
             return None, None
-        data = _read_json(folder / SUMMARY)
+        data = read_json(folder / SUMMARY)
         if not isinstance(data, dict) or data.get("run_id") != run_id:
             return None, "summary.json is truncated, unreadable or names another run"
         problem = metrics_problem(folder / METRICS, data)
@@ -124,7 +100,7 @@ class Store:
             stale += list(folder.glob("recording*.rrd"))
         for path in stale + list(folder.glob(".*.tmp")):
             path.unlink(missing_ok=True)
-        if resume and isinstance(previous := _read_json(folder / SPEC), dict):
+        if resume and isinstance(previous := read_json(folder / SPEC), dict):
             spec_doc = {**previous, "resumed": [*previous.get("resumed", []), spec_doc["provenance"]]}
         atomic_write_json(folder / SPEC, spec_doc)
         return folder
@@ -136,7 +112,7 @@ class Store:
 
     def failure(self, run_id: str) -> dict[str, Any] | None:
         """The error record of a run whose last attempt failed, if any."""
-        return _read_json(self.run_dir(run_id) / FAILED)
+        return read_json(self.run_dir(run_id) / FAILED)
 
     def fail(self, run_id: str, error: str, trace: str) -> None:
         atomic_write_json(self.run_dir(run_id) / FAILED, {"run_id": run_id, "error": error, "traceback": trace})

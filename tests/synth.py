@@ -8,10 +8,12 @@ from pathlib import Path
 from typing import Any
 
 from harness import registry
-from harness.spec import RunSpec, load_experiment, resolve, run_id
-from harness.store import Store, atomic_write_json, atomic_write_text
+from harness.atomic import atomic_write_json, atomic_write_text
+from harness.resolve import resolve
+from harness.spec import RunSpec, load_experiment, run_id
+from harness.store import Store
 
-DATA = Path(__file__).parent / "data"
+SYNTHETIC_FIG11 = Path(__file__).parent / "data" / "synthetic_fig11.toml"  # fig11's grid, a made-up 10M-step profile
 PROVENANCE = {"git_commit": "0" * 40, "git_dirty": False, "python": "3.11.7", "platform": "test", "packages": {"rrlbench": "0.1.0"}}
 
 
@@ -89,7 +91,7 @@ FIG11 = {
 
 def fig11_store(root: Path, values: dict | None = None) -> Path:
     """A fig11 store after the contract main's fig11 will write; `values`: final progress per seed of each cell."""
-    exp = load_experiment(str(DATA / "fig11.toml"))
+    exp = load_experiment(str(SYNTHETIC_FIG11))
     reg = registry.load()
     for template in exp.runs():
         for seed, final in enumerate((values or FIG11)[(template.algorithm, template.reward)]):

@@ -14,7 +14,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from algorithms import a3c, icm
+from algorithms import a3c, hogwild, icm
 from conftest import CLOCK, cli
 from harness.envs import mario
 
@@ -22,7 +22,7 @@ NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has
 SMALL = ["--eval-every", "100", "--eval-episodes", "1", "--set", "n_steps=20", "--set", "stall_steps=40"]
 
 
-def _step_once(model: torch.nn.Module, optimizer: a3c.SharedAdam) -> None:
+def _step_once(model: torch.nn.Module, optimizer: hogwild.SharedAdam) -> None:
     """A child's Hogwild update: its own gradient, the shared optimiser's step."""
     torch.set_num_threads(1)
     loss = sum(p.sum() for p in model.parameters())
@@ -33,7 +33,7 @@ def _step_once(model: torch.nn.Module, optimizer: a3c.SharedAdam) -> None:
 
 def test_shared_adam_state_is_shared_across_processes():
     model = torch.nn.Linear(3, 2).share_memory()
-    optimizer = a3c.SharedAdam(model.parameters(), lr=0.1)
+    optimizer = hogwild.SharedAdam(model.parameters(), lr=0.1)
     before = [p.detach().clone() for p in model.parameters()]
     ctx = mp.get_context("spawn")
     for _ in range(2):
@@ -50,10 +50,10 @@ def test_shared_adam_state_is_shared_across_processes():
 
 def test_advantages_with_lambda_one_are_n_step_returns_minus_values():
     rewards, values = torch.tensor([1.0, 0.0, 2.0]), torch.tensor([0.5, 0.4, 0.3])
-    adv = a3c.advantages(rewards, values, bootstrap=1.0, gamma=0.9, lam=1.0)
+    adv = hogwild.advantages(rewards, values, bootstrap=1.0, gamma=0.9, lam=1.0)
     returns = torch.tensor([1 + 0.9 * (0 + 0.9 * (2 + 0.9)), 0 + 0.9 * (2 + 0.9), 2 + 0.9])
     torch.testing.assert_close(adv, returns - values)
-    one_step = a3c.advantages(rewards, values, bootstrap=1.0, gamma=0.9, lam=0.0)
+    one_step = hogwild.advantages(rewards, values, bootstrap=1.0, gamma=0.9, lam=0.0)
     torch.testing.assert_close(one_step, rewards + 0.9 * torch.tensor([0.4, 0.3, 1.0]) - values)
 
 
@@ -61,9 +61,9 @@ Row = tuple[int, int, object, dict[str, float]]
 
 
 def curve(messages: list[tuple[str, int, int, object]], workers: int = 2, budget: int = 100) -> list[Row]:
-    """The rows `a3c.collect` makes of workers' messages arriving in the given order."""
+    """The rows `hogwild.collect` makes of workers' messages arriving in the given order."""
     stream = iter(messages)
-    return list(a3c.collect(lambda: next(stream), set(), workers, budget, a3c.Problem("dense", a3c.A3CConfig())))
+    return list(hogwild.collect(lambda: next(stream), set(), workers, budget, a3c.Problem("dense", a3c.A3CConfig())))
 
 
 def episode(progress: float) -> dict[str, float]:

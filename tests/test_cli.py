@@ -1,4 +1,4 @@
-"""The CLI in real processes: the contract of DESIGN.md section 3 and every bad-input path."""
+"""The CLI in real processes: the contract of docs/design.md, "CLI", and every bad-input path."""
 
 import csv
 import json

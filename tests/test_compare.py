@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from synth import DATA, FIG11, fig11_store
+from synth import FIG11, SYNTHETIC_FIG11, fig11_store
 
 from conftest import cli
 from harness.errors import InputError
@@ -40,7 +40,7 @@ def stores(tmp_path_factory):
 
 def test_known_differences_give_exactly_the_expected_verdicts(stores, tmp_path):
     base, cand = stores
-    done = cli("compare", str(base), str(cand), str(DATA / "fig11.toml"), "--out", str(tmp_path))
+    done = cli("compare", str(base), str(cand), str(SYNTHETIC_FIG11), "--out", str(tmp_path))
     assert done.returncode == 1, done.stderr
     assert "MOVED" in done.stdout.splitlines()[-1]
     rows = rows_of(tmp_path / "fig11.csv")
@@ -74,10 +74,10 @@ def test_known_differences_give_exactly_the_expected_verdicts(stores, tmp_path):
 def test_within_tolerance_and_one_sided_runs_exit_0_unless_strict(stores, tmp_path):
     base, _ = stores
     cand = fig11_store(tmp_path / "cand", {**FIG11, ("a3c", "dense"): [0.53, 0.6, 0.7, 0.65]})
-    args = ["compare", str(base), str(cand), str(DATA / "fig11.toml"), "--out", str(tmp_path / "t")]
+    args = ["compare", str(base), str(cand), str(SYNTHETIC_FIG11), "--out", str(tmp_path / "t")]
     assert cli(*args).returncode == 0
     assert cli(*args, "--strict").returncode == 1
-    same = cli("compare", str(base), str(base), str(DATA / "fig11.toml"), "--out", str(tmp_path / "t"), "--strict")
+    same = cli("compare", str(base), str(base), str(SYNTHETIC_FIG11), "--out", str(tmp_path / "t"), "--strict")
     assert same.returncode == 0 and "18 runs compared" in same.stdout
 
 
@@ -92,10 +92,10 @@ def test_bad_input_is_one_sentence(stores, tmp_path):
 
 
 def test_tolerances_are_read_from_the_experiment_file():
-    tol = load_experiment(str(DATA / "fig11.toml")).tolerances
+    tol = load_experiment(str(SYNTHETIC_FIG11)).tolerances
     assert tol.approximate == ("a3c", "a3c-icm") and tol.tolerance("progress_mean") == 0.05 and tol.tolerance("other") == 0.0
     assert load_experiment("fig12").tolerances.approximate == () and "wall_s" in load_experiment("fig12").tolerances.ignore
-    text = (DATA / "fig11.toml").read_text()
+    text = (SYNTHETIC_FIG11).read_text()
     with pytest.raises(InputError, match="unknown key 'tolerence'"):
         parse_experiment(text.replace("default = 0.0", "tolerence = 0.0"), "t")
     with pytest.raises(InputError, match="must be a number >= 0"):
@@ -132,8 +132,18 @@ def test_regress_fails_when_a_bc_plugin_learning_rate_changes(tmp_path):
     other = golden / "runs" / "expert_fetch-pick-place_sparse_s0_0123456789ab"  # another experiment's golden run
     other.mkdir(parents=True)
     (other / "summary.json").write_text("{}")
-    stale = golden / "runs" / "bc-e2e_fetch-pick-place_sparse_s0_000000000000"  # tiny's, from an older spec
+    stale = golden / "runs" / "bc-e2e_fetch-pick-place_sparse_s0_000000000000"  # tiny's, from an older default
     stale.mkdir()
+    old = {
+        "algorithm": "bc-e2e",
+        "env": "fetch-pick-place",
+        "reward": "sparse",
+        "seed": 0,
+        "episodes": 4,
+        "steps": None,
+        "config": {"lr": 9.0},
+    }
+    (stale / "spec.json").write_text(json.dumps({"spec": old}))
     assert regress("--golden", str(golden), "--experiments", str(exp), "--regenerate", "--workers", "1").returncode == 0
     assert (other / "summary.json").read_text() == "{}" and not stale.exists()  # only tiny's runs were rebuilt
     shutil.rmtree(other)
@@ -159,7 +169,7 @@ def test_exact_runs_from_another_cpu_are_judged_with_the_other_cpu_tolerance(sto
         doc = json.loads(spec_file.read_text())
         doc["provenance"]["cpu"] = "Some Other CPU (AVX2)"
         spec_file.write_text(json.dumps(doc))
-    cli("compare", str(base), str(cand), str(DATA / "fig11.toml"), "--out", str(tmp_path))
+    cli("compare", str(base), str(cand), str(SYNTHETIC_FIG11), "--out", str(tmp_path))
     rows = {(r["algorithm"], r["seed"], r["metric"]): r for r in rows_of(tmp_path / "fig11.csv") if r["algorithm"] == "random"}
     moved = rows[("random", "2", "progress_mean")]
     assert moved["verdict"] == "within tolerance" and moved["tolerance"] == "0.05" and moved["bit_identical"] == ""

@@ -12,7 +12,8 @@ from conftest import cli, tree_digest, without_clock
 from harness import registry, runner
 from harness.envs import fetch
 from harness.plugin import eval_seed
-from harness.spec import RunSpec, resolve
+from harness.resolve import resolve
+from harness.spec import RunSpec
 from harness.store import Store
 
 ALGOS = list(SCHEDULES)

@@ -7,12 +7,18 @@ import math
 from pathlib import Path
 
 import pytest
-from synth import DATA, fetch_rows, fig11_store, write_run
+from synth import SYNTHETIC_FIG11, fetch_rows, fig11_store, write_run
 
 from conftest import cli, tree_digest
-from harness import registry, report
+from harness import registry
+from harness.claims import CLAIM_COLUMNS, Claim, judge, load_claims, parse_claims
 from harness.errors import InputError
-from harness.spec import load_experiment, resolve
+from harness.figures import LAYOUTS
+from harness.report import AGGREGATE_COLUMNS, PER_RUN_FIRST, PER_RUN_LAST
+from harness.resolve import resolve
+from harness.results import experiment_runs
+from harness.spec import load_experiment
+from harness.stats import difference_ci, iqm, mean_ci
 
 STAGES = ["approach", "approach", "manipulate", "retract", "retract"]
 # success per seed of each fig12 cell (smoke profile); the percentile bootstrap of 3 values puts
@@ -45,16 +51,16 @@ def read(path: Path) -> list[dict[str, str]]:
 
 
 def test_interval_of_known_values_and_the_same_every_time():
-    est = report.mean_ci([0.2, 0.5, 0.8])
+    est = mean_ci([0.2, 0.5, 0.8])
     assert (est.mean, est.low, est.high, est.n) == pytest.approx((0.5, 0.2, 0.8, 3), abs=1e-12)
-    two = report.mean_ci([0.0, 1.0])  # resample means 0, .5, 1 with 1/4, 1/2, 1/4
+    two = mean_ci([0.0, 1.0])  # resample means 0, .5, 1 with 1/4, 1/2, 1/4
     assert (two.low, two.high) == (0.0, 1.0)
-    assert report.mean_ci([0.3, 0.4, 0.9, 0.1]) == report.mean_ci([0.3, 0.4, 0.9, 0.1])
-    one = report.mean_ci([0.4])
+    assert mean_ci([0.3, 0.4, 0.9, 0.1]) == mean_ci([0.3, 0.4, 0.9, 0.1])
+    one = mean_ci([0.4])
     assert one.mean == 0.4 and math.isnan(one.low) and math.isnan(one.high)
-    diff = report.difference_ci([1.0, 1.0, 1.0], [0.2, 0.5, 0.8])
+    diff = difference_ci([1.0, 1.0, 1.0], [0.2, 0.5, 0.8])
     assert (diff.mean, diff.low, diff.high) == pytest.approx((0.5, 0.2, 0.8), abs=1e-12)
-    assert report.iqm([1, 2, 3, 4, 100]) == 3.0
+    assert iqm([1, 2, 3, 4, 100]) == 3.0
 
 
 def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
@@ -63,7 +69,7 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     assert done.returncode == 0, done.stderr
     tables = root / "tables" / "fig12"
     agg = {(r["algorithm"], r["metric"]): r for r in read(tables / "aggregate.csv")}
-    assert list(read(tables / "aggregate.csv")[0]) == list(report.AGGREGATE_COLUMNS)
+    assert list(read(tables / "aggregate.csv")[0]) == list(AGGREGATE_COLUMNS)
     row = agg[("bc-sequential-freeze", "success_rate")]
     assert (row["n_seeds"], row["mean"], row["ci_low"], row["ci_high"], row["iqm"], row["values"]) == (
         "3",
@@ -80,7 +86,7 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     assert (frz["n_seeds"], frz["n_missing"], frz["ci_low"], frz["ci_high"]) == ("2", "1", "1", "1")
     assert "s2 missing" in frz["not_complete"]
     runs = read(tables / "per_run.csv")
-    assert len(runs) == 15 and list(runs[0])[: len(report.PER_RUN_FIRST)] == list(report.PER_RUN_FIRST)
+    assert len(runs) == 15 and list(runs[0])[: len(PER_RUN_FIRST)] == list(PER_RUN_FIRST)
     status = {(r["algorithm"], r["seed"]): r["status"] for r in runs}
     assert status[("bc-separate", "2")] == "failed" and status[("bc-separate-freeze", "2")] == "missing"
     text = (root / "REPORT.md").read_text()
@@ -117,8 +123,8 @@ thesis = 0.6
 """
 
 
-def claim(id: str, algorithm: str, rule: str, extra: str, budget: int = 8) -> report.Claim:
-    (c,) = report.parse_claims(CLAIMS.format(id=id, algorithm=algorithm, rule=rule, extra=extra, budget=budget), "test")
+def claim(id: str, algorithm: str, rule: str, extra: str, budget: int = 8) -> Claim:
+    (c,) = parse_claims(CLAIMS.format(id=id, algorithm=algorithm, rule=rule, extra=extra, budget=budget), "test")
     return c
 
 
@@ -142,31 +148,31 @@ def claim(id: str, algorithm: str, rule: str, extra: str, budget: int = 8) -> re
         (claim("early-no", "bc-sequential", "at_least", "threshold = 0.5\nearly = true", budget=20000), "inconclusive at this budget"),
         (claim("one-seed", "bc-separate", "value", "tolerance = 0.15\nmin_seeds = 3"), "inconclusive"),  # 2 of 3 complete
     ],
-    ids=lambda x: x.id if isinstance(x, report.Claim) else x,
+    ids=lambda x: x.id if isinstance(x, Claim) else x,
 )
 def test_claim_judged_each_way(tmp_path_factory, c, verdict):
     root = tmp_path_factory.getbasetemp() / "claims-store"
     if not root.exists():
         fig12_store(root)
-    er = report.experiment_runs(root, load_experiment("fig12"))
+    er = experiment_runs(root, load_experiment("fig12"))
     assert er.profile == "smoke" and er.matched_by == "run id"
-    assert report.judge(c, er).verdict == verdict
+    assert judge(c, er).verdict == verdict
 
 
 def test_claims_file_is_validated():
-    assert {c.experiment for c in report.load_claims()} == {"fig11", "fig12", "cortex"}
-    assert all(c.source.startswith("public code") for c in report.load_claims() if c.experiment == "cortex")
+    assert {c.experiment for c in load_claims()} == {"fig11", "fig12", "cortex"}
+    assert all(c.source.startswith("public code") for c in load_claims() if c.experiment == "cortex")
     with pytest.raises(InputError, match="unknown key 'treshold'"):
-        report.parse_claims(CLAIMS.format(id="x", algorithm="a", rule="at_least", extra="treshold = 1", budget=1), "t")
+        parse_claims(CLAIMS.format(id="x", algorithm="a", rule="at_least", extra="treshold = 1", budget=1), "t")
     with pytest.raises(InputError, match="rule 'bigger'"):
-        report.parse_claims(CLAIMS.format(id="x", algorithm="a", rule="bigger", extra="", budget=1), "t")
+        parse_claims(CLAIMS.format(id="x", algorithm="a", rule="bigger", extra="", budget=1), "t")
     with pytest.raises(InputError, match="need 'than'"):
-        report.parse_claims(CLAIMS.format(id="x", algorithm="a", rule="greater", extra="", budget=1), "t")
+        parse_claims(CLAIMS.format(id="x", algorithm="a", rule="greater", extra="", budget=1), "t")
 
 
 def test_fig11_report_against_random(tmp_path):
     root = fig11_store(tmp_path / "res")
-    done = cli("report", str(DATA / "fig11.toml"), "--results", str(root))
+    done = cli("report", str(SYNTHETIC_FIG11), "--results", str(root))
     assert done.returncode == 0, done.stderr
     claims = {r["claim"]: r for r in read(root / "tables" / "fig11" / "claims.csv")}
     expected = {
@@ -191,7 +197,7 @@ def test_fig11_report_against_random(tmp_path):
 def test_report_md_keeps_every_experiment(tmp_path):
     root = fig11_store(tmp_path / "res")
     fig12_store(root)
-    assert cli("report", str(DATA / "fig11.toml"), "--results", str(root)).returncode == 0
+    assert cli("report", str(SYNTHETIC_FIG11), "--results", str(root)).returncode == 0
     assert cli("report", "fig12", "--results", str(root)).returncode == 0
     text = (root / "REPORT.md").read_text()
     assert "## fig11" in text and "## fig12" in text
@@ -217,9 +223,9 @@ def test_nothing_to_report_is_one_sentence(tmp_path, what):
 def test_readme_documents_the_table_columns():
     readme = (Path(__file__).parent.parent / "README.md").read_text()
     for name, columns in (
-        ("aggregate.csv", report.AGGREGATE_COLUMNS),
-        ("claims.csv", report.CLAIM_COLUMNS),
-        ("per_run.csv", report.PER_RUN_FIRST + ("...",) + report.PER_RUN_LAST),
+        ("aggregate.csv", AGGREGATE_COLUMNS),
+        ("claims.csv", CLAIM_COLUMNS),
+        ("per_run.csv", PER_RUN_FIRST + ("...",) + PER_RUN_LAST),
     ):
         assert f"`{name}`: `{', '.join(columns)}`" in readme
 
@@ -251,7 +257,7 @@ def test_cortex_report_judges_the_public_code_claims_and_draws_both_rewards(tmp_
     assert agg[("temporal-cortex", "sparse", "success_rate")]["mean"] == "0.6"
     text = (root / "REPORT.md").read_text()
     assert "## cortex" in text and "Not from the thesis text: cortex-dense-98: public code cvas-ug/simple-reactive-nn" in text
-    layout = report.LAYOUTS["cortex"]
+    layout = LAYOUTS["cortex"]
     assert layout.panels == "reward" and layout.reference == ("bc-e2e", "sparse")
     assert (root / "figures" / "cortex" / "cortex.png").is_file()
 
@@ -261,4 +267,4 @@ def test_profiles_naming_the_same_specs_resolve_to_the_default_profile():
     reported under the default profile, as `reproduce references` writes them, not the other one."""
     exp = load_experiment("references")
     assert exp.default_profile == "quick"
-    assert report.experiment_runs(Path(__file__).parents[1] / "results", exp).profile == "quick"
+    assert experiment_runs(Path(__file__).parents[1] / "results", exp).profile == "quick"

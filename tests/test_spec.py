@@ -2,7 +2,8 @@ import pytest
 
 from harness import registry
 from harness.errors import InputError
-from harness.spec import PROFILES, RunSpec, builtin_experiments, load_experiment, parse_experiment, parse_sets, resolve, run_id
+from harness.resolve import resolve
+from harness.spec import PROFILES, RunSpec, builtin_experiments, load_experiment, parse_experiment, parse_sets, run_id
 
 
 @pytest.fixture
@@ -152,3 +153,44 @@ def test_fig12_profiles_keep_the_thesis_budgets(reg):
     assert thesis["bc-separate-freeze"].config["approach_episodes"] == 2500
     assert (thesis["bc-sequential"].config["manipulate_episodes"], thesis["bc-sequential"].config["retract_episodes"]) == (2000, 3000)
     assert all(s.eval_episodes == 100 for s in thesis.values())
+
+
+# ---------------------------------------------------------------- runs that need runs
+
+
+def _chain(needs_of: dict[str, str | None]) -> registry.Registry:
+    """Plugins a, b, c, ... where `needs_of[x]` names the one algorithm x needs (same seed)."""
+    from dataclasses import dataclass
+
+    from harness.plugin import Algorithm
+
+    @dataclass(frozen=True)
+    class Empty:
+        pass
+
+    def needs(name: str):
+        other = needs_of[name]
+        return None if other is None else (lambda spec, config: {"dep": RunSpec(other, "fetch-pick-place", "sparse", spec.seed)})
+
+    algos = {
+        n: Algorithm(n, {"fetch-pick-place": ("sparse",)}, Empty, lambda ctx: {}, needs=needs(n)) for n in needs_of
+    }  # fmt: skip
+    return registry.Registry(algos, {})
+
+
+def test_needed_runs_come_in_waves_deepest_first_each_once():
+    from harness.resolve import dependencies
+
+    reg = _chain({"a": "b", "b": "c", "c": None, "d": "c"})
+    specs = [resolve(RunSpec(n, "fetch-pick-place", "sparse", seed), reg)[0] for n in ("a", "d") for seed in (0, 1)]
+    waves = dependencies(specs, reg)
+    assert [[(s.algorithm, s.seed) for s in wave] for wave in waves] == [[("c", 0), ("c", 1)], [("b", 0), ("b", 1)]]
+    assert dependencies([resolve(RunSpec("c", "fetch-pick-place", "sparse"), reg)[0]], reg) == []
+
+
+def test_plugins_whose_needs_form_a_cycle_are_one_sentence():
+    from harness.resolve import dependencies
+
+    reg = _chain({"x": "y", "y": "x"})
+    with pytest.raises(InputError, match="form a cycle"):
+        dependencies([resolve(RunSpec("x", "fetch-pick-place", "sparse"), reg)[0]], reg)

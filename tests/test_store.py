@@ -2,8 +2,10 @@ import csv
 import json
 
 from harness import registry, runner
-from harness.spec import RunSpec, resolve, run_id
-from harness.store import Store, atomic_write_json, atomic_write_text
+from harness.atomic import atomic_write_json, atomic_write_text
+from harness.resolve import resolve
+from harness.spec import RunSpec, run_id
+from harness.store import Store
 
 
 def without_wall(text: str) -> list[list[str]]:

@@ -21,7 +21,8 @@ from conftest import cli, tree_digest
 from harness import registry, runner
 from harness.envs import fetch
 from harness.plugin import eval_seed
-from harness.spec import RunSpec, load_experiment, resolve, run_id
+from harness.resolve import resolve
+from harness.spec import RunSpec, load_experiment, run_id
 from harness.store import Store
 from harness.telemetry import Recording, RecordOptions, recording_files
 

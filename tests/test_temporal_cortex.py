@@ -4,40 +4,23 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from algorithms import sequencer_env as se
 from algorithms import temporal_cortex as tc
 from conftest import CLOCK, cli, tree_digest
 from harness import registry, runner
 from harness.envs import fetch
-from harness.spec import RunSpec, resolve
+from harness.resolve import resolve
+from harness.spec import RunSpec
 from harness.store import Store
 
-PLUGIN = Path("/tmp/cortex-ep")  # throwaway dist-info until the package is reinstalled with its entry point
 BC_FAST = {"approach_episodes": 6, "manipulate_episodes": 3, "retract_episodes": 3}
 CX_FAST = {"bc_approach_episodes": 4, "bc_manipulate_episodes": 2, "bc_retract_episodes": 2, "bc_eval_every": 2, "bc_eval_episodes": 2}
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _entry_point():
-    """Make `temporal-cortex` findable (here and in CLI subprocesses) before pyproject.toml's entry
-    point is installed: a throwaway dist-info, as tests/plugins does for the test plugins."""
-    if "temporal-cortex" in registry.load().algorithms:
-        yield
-        return
-    info = PLUGIN / "rrlbench_cortex-0.0.dist-info"
-    info.mkdir(parents=True, exist_ok=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: rrlbench-cortex-local\nVersion: 0.0\n")
-    (info / "entry_points.txt").write_text("[rrlbench.algorithms]\ntemporal-cortex = algorithms.temporal_cortex:TEMPORAL_CORTEX\n")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.syspath_prepend(str(PLUGIN))
-        mp.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(PLUGIN), str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH")])))
-        yield
 
 
 def execute(root: Path, algorithm: str, reward: str = "sparse", episodes: int = 6, eval_every: int = 3, **config):
@@ -62,17 +45,17 @@ def rows(folder: Path) -> list[dict]:
 
 
 def test_the_sequencers_action_switches_the_executing_behaviour(behaviours):
-    net = tc.load_behaviours(behaviours, 128)
-    env = tc.SequencerEnv("sparse", net, decide_every=1, run_seed=0, workers=1, decide="every")
+    net = se.load_behaviours(behaviours, 128)
+    env = se.SequencerEnv("sparse", net, decide_every=1, run_seed=0, workers=1, decide="every")
     raw = fetch.make_env("sparse")
     reached = []
-    for choice, name in enumerate(tc.CHOICES):
+    for choice, name in enumerate(se.CHOICES):
         env.begin(123)
         obs, _ = raw.reset(seed=123)
         expected = np.empty(fetch.ACTION_DIM, dtype=np.float32)
         with torch.no_grad():
             expected[:3] = net(torch.from_numpy(fetch.policy_input(obs)), name).numpy()
-        expected[3] = fetch.GRIPPER[tc.PHASES[choice]]
+        expected[3] = fetch.GRIPPER[se.PHASES[choice]]
         env.step(choice)
         after, *_ = raw.step(np.clip(expected, -1, 1))
         assert env.trace == [choice]
@@ -80,7 +63,7 @@ def test_the_sequencers_action_switches_the_executing_behaviour(behaviours):
         reached.append(env.obs["observation"][:3].copy())
     # the three behaviours move the gripper differently from the same state
     assert not np.allclose(reached[0], reached[1]) and not np.allclose(reached[1], reached[2])
-    assert env.trace == [2] and tc.run_length([1, 1, 0, 2, 2, 2]) == "M2 A1 R3"
+    assert env.trace == [2] and se.run_length([1, 1, 0, 2, 2, 2]) == "M2 A1 R3"
     raw.close()
     env.close()
 
@@ -97,10 +80,10 @@ def cortex_runs(behaviours, tmp_path_factory):
 def test_behaviour_weights_do_not_change_while_the_sequencer_trains(behaviours, cortex_runs):
     before = torch.load(behaviours, weights_only=True)["model"]
     (out, folder), _ = cortex_runs
-    assert out.summary["behaviours_sha256"] == tc.weights_sha256(behaviours)  # the behaviours' weights unchanged
+    assert out.summary["behaviours_sha256"] == se.weights_sha256(behaviours)  # the behaviours' weights unchanged
     final = torch.load(folder / "checkpoint.pt", weights_only=True)["model"]
     tc.Sequencer(131, 32).load_state_dict(final)  # the saved model is the sequencer alone: behaviours are not in it
-    net = tc.load_behaviours(behaviours, 128)
+    net = se.load_behaviours(behaviours, 128)
     assert all(not p.requires_grad for p in net.parameters())
     assert all(torch.equal(net.state_dict()[k], before[k]) for k in before)
     torch.manual_seed(0)  # hogwild's initialisation: the sequencer itself did learn
@@ -115,7 +98,7 @@ def test_cortex_run_logs_success_and_the_chosen_sequence(cortex_runs):
     assert out.summary["episodes"] == 6 and out.summary["env_steps"] == 300 and 0 <= out.summary["success_rate"] <= 1
     seqs = json.loads((folder / tc.SEQUENCES).read_text())
     assert len(seqs) == 3 and all(len(s["chosen"]) == fetch.EPISODE_STEPS == len(s["scripted_phase"]) for s in seqs)
-    assert set(seqs[-1]["chosen"]) <= set(tc.NAMES) and seqs[-1]["sequence"] == r[-1]["sequence"]
+    assert set(seqs[-1]["chosen"]) <= set(se.NAMES) and seqs[-1]["sequence"] == r[-1]["sequence"]
     assert out.summary["decide"] == "events" and out.summary["decisions"] == 6 * 3
     assert sum(int(part[1:]) for part in r[-1]["sequence"].split()) == fetch.EPISODE_STEPS
 
@@ -130,35 +113,35 @@ def test_one_worker_cortex_is_deterministic(cortex_runs):
 class ExpertHeads:
     """Behaviours that move as the scripted expert does in their phase: a known-good set of heads."""
 
-    def __call__(self, env: tc.SequencerEnv):
+    def __call__(self, env: se.SequencerEnv):
         def motion(choice: int, obs: dict) -> np.ndarray:
-            phase = fetch.Phase.HOLD if choice == tc.HOLD else tc.PHASES[choice]
+            phase = fetch.Phase.HOLD if choice == se.HOLD else se.PHASES[choice]
             return tc.reactive_bc.to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)
 
         env.motion = motion
         return env
 
 
-def play(env: tc.SequencerEnv, choices: list[int], seed: int = 7) -> list[tuple[float, bool]]:
+def play(env: se.SequencerEnv, choices: list[int], seed: int = 7) -> list[tuple[float, bool]]:
     env.begin(seed)
     return [env.step(c)[1:3] for c in choices]
 
 
 @pytest.mark.parametrize("reward, good, bad", [("dense", [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]), ("sparse", [-1.0, -1.0, 10.0], [-1.0] * 3)])
 def test_events_mode_decides_at_the_scripted_phase_exits_with_the_authors_rewards(behaviours, reward, good, bad):
-    env = ExpertHeads()(tc.SequencerEnv(reward, tc.load_behaviours(behaviours, 128), 5, run_seed=0, workers=1))
+    env = ExpertHeads()(se.SequencerEnv(reward, se.load_behaviours(behaviours, 128), 5, run_seed=0, workers=1))
     # the hand-coded order: three decisions, the episode ends at the third, and it succeeds
     assert play(env, [0, 1, 2]) == [(r, i == 2) for i, r in enumerate(good)]
     assert len(env.trace) == fetch.EPISODE_STEPS and env.info["is_success"] == 1.0
-    letters = [part[0] for part in tc.run_length(env.trace).split()]
+    letters = [part[0] for part in se.run_length(env.trace).split()]
     assert letters == ["A", "M", "R", "H"]
     # each switch happens at the step where the scripted detector leaves the phase
-    for code in (1, 2, tc.HOLD):
+    for code in (1, 2, se.HOLD):
         assert env.trace.index(code) == env.phases.index(code)
-    assert tc.agreement(env.trace, env.phases) == 1.0
+    assert se.agreement(env.trace, env.phases) == 1.0
     # retract first: approach's exit never comes, the later decisions run no steps and are failures
     assert play(env, [2, 0, 1]) == [(r, i == 2) for i, r in enumerate(bad)]
-    assert tc.run_length(env.trace) == "R50" and env.info["is_success"] == 0.0
+    assert se.run_length(env.trace) == "R50" and env.info["is_success"] == 0.0
     env.close()
 
 
@@ -171,21 +154,43 @@ def test_every_mode_decides_every_decide_every_steps(behaviours, tmp_path):
 
 
 @pytest.mark.slow
-def test_without_a_checkpoint_the_run_trains_its_behaviours_first(tmp_path):
-    out, folder = execute(tmp_path, "temporal-cortex", "sparse", episodes=2, eval_every=2, workers=1, **CX_FAST)
-    assert out.summary["behaviours"] == "trained in this run (behaviours/)"
-    assert out.summary["behaviour_episodes"] == 8 and (folder / "behaviours" / "checkpoint.pt").is_file()
-    bc_rows = list(csv.DictReader((folder / "behaviours" / "metrics.csv").open()))
-    assert bc_rows[-1]["stage"] == "final"
-    assert out.summary["behaviours_sha256"] == tc.weights_sha256(folder / "behaviours" / "checkpoint.pt")
-    # the other reward of the same seed, in the same store: the same behaviours, copied, not trained again
-    other, again = execute(tmp_path, "temporal-cortex", "dense", episodes=2, eval_every=2, workers=1, **CX_FAST)
-    assert other.summary["behaviours"] == f"copied from run {out.run_id} (same seed and bc budgets; behaviours/)"
-    assert other.summary["behaviours_sha256"] == out.summary["behaviours_sha256"] and other.summary["behaviour_episodes"] == 8
-    assert (again / "behaviours" / "metrics.csv").read_text() == (folder / "behaviours" / "metrics.csv").read_text()
-    # other bc budgets are other behaviours
+def test_without_a_checkpoint_the_runner_runs_the_bc_run_it_needs_first(tmp_path):
+    out, _ = execute(tmp_path, "temporal-cortex", "sparse", episodes=2, eval_every=2, workers=1, **CX_FAST)
+    deps = sorted(p for p in (tmp_path / "runs").iterdir() if p.name.startswith("bc-separate-freeze_"))
+    assert len(deps) == 1 and Store(tmp_path).summary(deps[0].name) is not None  # a run of its own, complete
+    assert out.summary["behaviours"] == f"run {deps[0].name}" and out.summary["behaviour_episodes"] == 8
+    assert list(csv.DictReader((deps[0] / "metrics.csv").open()))[-1]["stage"] == "final"
+    assert out.summary["behaviours_sha256"] == se.weights_sha256(deps[0] / "checkpoint.pt")
+    # the other reward of the same seed: the same run, not trained again
+    before = tree_digest(deps[0])
+    other, _ = execute(tmp_path, "temporal-cortex", "dense", episodes=2, eval_every=2, workers=1, **CX_FAST)
+    assert other.summary["behaviours"] == out.summary["behaviours"] and tree_digest(deps[0]) == before
+    # other bc budgets are another run
     third, _ = execute(tmp_path, "temporal-cortex", "dense", episodes=2, eval_every=2, workers=1, **{**CX_FAST, "bc_retract_episodes": 3})
-    assert third.summary["behaviours"] == "trained in this run (behaviours/)"
+    assert third.summary["behaviours"] != out.summary["behaviours"]
+    assert len([p for p in (tmp_path / "runs").iterdir() if p.name.startswith("bc-separate-freeze_")]) == 2
+    # a complete run whose checkpoint the store does not keep (as in a committed store) is never
+    # overwritten: it is trained again into rebuilt/, to the same weights
+    (deps[0] / "checkpoint.pt").unlink()
+    kept = tree_digest(deps[0])
+    fourth, _ = execute(tmp_path, "temporal-cortex", "sparse", episodes=4, eval_every=2, workers=1, **CX_FAST)
+    assert tree_digest(deps[0]) == kept
+    assert (tmp_path / "rebuilt" / "runs" / deps[0].name / "checkpoint.pt").is_file()
+    assert fourth.summary["behaviours_sha256"] == out.summary["behaviours_sha256"]
+    assert any("trained again into rebuilt/ (figures identical" in n for n in fourth.notes), fourth.notes
+
+
+@pytest.mark.slow
+def test_a_sweep_runs_a_needed_run_once_before_the_runs_that_need_it(tmp_path):
+    reg = registry.load()
+    specs = [
+        resolve(RunSpec("temporal-cortex", "fetch-pick-place", r, 0, 2, None, 2, 2, {"workers": 1, **CX_FAST}), reg)[0]
+        for r in ("dense", "sparse")
+    ]
+    outcomes = runner.sweep(specs, str(tmp_path), workers=2, progress=False)
+    assert [o.status for o in outcomes] == ["done", "done"], [o.error for o in outcomes]
+    deps = [p.name for p in (tmp_path / "runs").iterdir() if p.name.startswith("bc-separate-freeze_")]
+    assert len(deps) == 1 and {o.summary["behaviours"] for o in outcomes} == {f"run {deps[0]}"}
 
 
 def test_two_workers_share_the_budget(behaviours, tmp_path):
@@ -239,10 +244,10 @@ def test_behaviours_hash_is_of_the_weights_not_the_file_bytes(tmp_path, behaviou
     state = torch.load(behaviours, weights_only=True)
     for name in ("one.pt", "two.pt"):
         checkpoint.save(tmp_path / name, state)
-    assert tc.weights_sha256(tmp_path / "one.pt") == tc.weights_sha256(tmp_path / "two.pt") == tc.weights_sha256(behaviours)
+    assert se.weights_sha256(tmp_path / "one.pt") == se.weights_sha256(tmp_path / "two.pt") == se.weights_sha256(behaviours)
     state["model"] = {k: v + 1 for k, v in state["model"].items()}
     checkpoint.save(tmp_path / "three.pt", state)
-    assert tc.weights_sha256(tmp_path / "three.pt") != tc.weights_sha256(behaviours)
+    assert se.weights_sha256(tmp_path / "three.pt") != se.weights_sha256(behaviours)
 
 
 def changes(per_step: list[str]) -> list[tuple[int, str]]:
@@ -278,14 +283,14 @@ def test_recorded_behaviour_is_the_choice_and_scripted_phase_the_detectors(behav
 
     from harness.telemetry import Recording, RecordOptions
 
-    env = ExpertHeads()(tc.SequencerEnv("dense", tc.load_behaviours(behaviours, 128), 5, run_seed=0, workers=1))
+    env = ExpertHeads()(se.SequencerEnv("dense", se.load_behaviours(behaviours, 128), 5, run_seed=0, workers=1))
     recording = Recording(tmp_path, "cortex-rec", fetch.FAMILY, RecordOptions(), 0, ("behaviour", "scripted_phase"))
     with recording.rollout(0, 0, episode=0, env_step=0) as rec:
         env.begin(7, rec)
         for choice in (0, 2, 1):
             env.step(choice)
     recording.close()
-    chosen = [tc.NAMES[c] for c in env.trace]
+    chosen = [se.NAMES[c] for c in env.trace]
     scripted = [fetch.Phase(p).name.lower() for p in env.phases]
     assert chosen != scripted and len(set(chosen)) > 1 and len(set(scripted)) > 1
     data = read(recording.path)

@@ -1,7 +1,9 @@
-"""Env families: the names a spec may use and the reward settings each offers.
+"""Env families: the names a spec may use, the reward settings each offers, and the figures it reports.
 
-The table is explicit (no discovery): a family is a name, its reward settings and the module that
-builds it, imported only when a run needs it so that `rrlbench list` stays fast.
+The table is explicit (no discovery). Each family owns its headline metrics, the figures every
+run's summary.json carries and that the CLI, tables, claims, comparisons and recordings lead
+with, in this order; the adapters (harness.envs.fetch, harness.envs.mario) are imported only when
+a run needs them, so that `rrlbench list` stays fast.
 """
 
 from __future__ import annotations
@@ -10,12 +12,30 @@ from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
+class Metric:
+    """A headline figure of an env family, in [0, 1]."""
+
+    name: str
+    description: str
+    higher_is_better: bool = True
+
+
+@dataclass(frozen=True)
 class EnvFamily:
     name: str
-    rewards: tuple[str, ...]
-    module: str  # the adapter module, e.g. "harness.envs.fetch"
+    rewards: tuple[str, ...]  # reward settings, the first the default
     description: str
-    summary_keys: tuple[str, ...]  # figures every run's summary.json must carry
+    metrics: tuple[Metric, ...]  # headline figures every summary.json carries; the first is the learning curve's
+    counter: str  # how training progress is counted beside them: "episodes" or "env_steps"
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        return tuple(m.name for m in self.metrics)
+
+    @property
+    def headline(self) -> tuple[str, ...]:
+        """The figures tables lead with: the metrics, then the progress counter."""
+        return (*self.metric_names, self.counter)
 
 
 FAMILIES: dict[str, EnvFamily] = {
@@ -24,16 +44,25 @@ FAMILIES: dict[str, EnvFamily] = {
         EnvFamily(
             "fetch-pick-place",
             ("sparse", "dense"),
-            "harness.envs.fetch",
             "Gymnasium-Robotics FetchPickAndPlace-v4 (sparse) / FetchPickAndPlaceDense-v4 (dense), 50 steps",
-            ("success_rate",),
+            (Metric("success_rate", "fraction of evaluation episodes with the block at the goal at their end"),),
+            "episodes",
         ),
         EnvFamily(
             "mario-1-1",
             ("dense", "sparse", "none"),
-            "harness.envs.mario",
             "Super Mario Bros 1-1 on the NES emulator (gymnasium-mariobros), 7 actions, skip 4, 84x84 grey x4, one life",
-            ("progress_mean", "progress_max", "flag_rate"),
+            (
+                Metric("progress_mean", "mean over evaluation episodes of the fraction of 1-1 covered"),
+                Metric("progress_max", "the furthest fraction of 1-1 any evaluation episode covered"),
+                Metric("flag_rate", "fraction of evaluation episodes that reached the flag"),
+            ),
+            "env_steps",
         ),
     )
 }
+
+
+def headline_metrics() -> tuple[str, ...]:
+    """Every family's metrics, in table order (for tables that mix families)."""
+    return tuple(dict.fromkeys(m for f in FAMILIES.values() for m in f.metric_names))

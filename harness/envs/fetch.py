@@ -2,7 +2,7 @@
 
 The phase detector and the scripted motions live here, in one implementation, because the expert,
 the learned behaviours' labels and the reactive schedules' phase switching must agree exactly
-(DESIGN.md section 5, after the thesis author's `approach/train.py`).
+(docs/design.md, "Fetch protocol (Fig. 12)"; after the thesis author's `approach/train.py`).
 """
 
 from __future__ import annotations
@@ -183,7 +183,8 @@ def rollout(env: gym.Env, controller: Controller, seed: int, record: Any = None)
     if recording:
         record_scene(env, record)
         tracker = PhaseTracker()  # the phase detector the controllers use, run beside them
-    ret, steps, info, done = 0.0, 0, {}, False
+    ret, steps, done = 0.0, 0, False
+    info: dict[str, Any] = {}
     while not done:
         action = controller.act(obs)
         if recording:
@@ -209,7 +210,7 @@ def record_scene(env: gym.Env, record: Any) -> None:
     import mujoco
     import rerun as rr
 
-    model, data = env.unwrapped.model, env.unwrapped.data
+    model, data = env.unwrapped.model, env.unwrapped.data  # type: ignore[attr-defined]  # a MujocoRobotEnv
     body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "table0")
     geom = int(np.flatnonzero(model.geom_bodyid == body)[0])
     box = rr.Boxes3D(centers=[data.geom_xpos[geom]], half_sizes=[model.geom_size[geom]], colors=[(150, 120, 90)], fill_mode="solid")

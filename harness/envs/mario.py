@@ -1,5 +1,6 @@
 """Super Mario Bros 1-1 adapter: the real NES emulator (gymnasium-mariobros), preprocessing and the
-three reward settings of the thesis's first experiment (DESIGN.md section 6, thesis 3.1.3, 3.2.1).
+three reward settings of the thesis's first experiment (docs/design.md, "Mario protocol (Fig. 11)";
+thesis 3.1.3, 3.2.1).
 
 One episode is one life: the single-stage env ends when Mario dies or reaches the flag. Every setting
 puts the same progress figures in `info`, so runs under different rewards are read on one scale:
@@ -22,7 +23,7 @@ from harness.envs import mario_ram, mario_start
 
 FAMILY = "mario-1-1"
 REWARDS = ("dense", "sparse", "none")
-ENV_ID = "SuperMarioBros-1-1-v0"
+ENV_ID = mario_start.ENV_ID
 START_X, END_X = 40, 3266
 N_ACTIONS = 7  # gymnasium_mariobros.actions.SIMPLE_MOVEMENT
 DENSE_CLIP = 15.0  # the emulator env's own reward range is (-15, 15); a death pays -25 unclipped
@@ -150,7 +151,7 @@ def make_env(reward: str, pre: Preprocess = Preprocess()) -> gym.Env:
 
 def screen(env: gym.Env) -> np.ndarray:
     """The emulator's current RGB screen (240x256x3), for recordings."""
-    return env.unwrapped.screen
+    return env.unwrapped.screen  # type: ignore[attr-defined]  # gymnasium-mariobros' env
 
 
 @dataclass
@@ -169,7 +170,7 @@ def finished(info: dict, steps: int, ret: float) -> Episode:
 
 
 def summarise(episodes: list[Episode]) -> dict[str, float]:
-    """The Mario figures of summary.json and metrics.csv (DESIGN.md section 4)."""
+    """The Mario figures of summary.json and metrics.csv (docs/design.md, "The results store")."""
     prog = np.array([e.progress for e in episodes])
     return {
         "progress_mean": float(prog.mean()),

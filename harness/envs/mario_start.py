@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+ENV_ID = "SuperMarioBros-1-1-v0"  # the gymnasium-mariobros env whose start state this is (harness/envs/mario.py makes it)
 STATE = Path(__file__).with_name("mario_start.npz")
 PACKAGES = ("gymnasium-mariobros", "cynes")
 
@@ -57,11 +58,9 @@ def main() -> None:
     import gymnasium as gym
     import gymnasium_mariobros  # noqa: F401  (registers the ids)
 
-    from harness.envs.mario import ENV_ID
-
     env = gym.make(ENV_ID, disable_env_checker=True)
-    state = np.asarray(env.unwrapped._backup_data)
-    np.savez(STATE, state=state, **installed())
+    state = np.asarray(env.unwrapped._backup_data)  # type: ignore[attr-defined]  # gymnasium-mariobros' env
+    np.savez(STATE, state=state, **installed())  # type: ignore[arg-type]  # strings saved as 0-d arrays
     print(f"wrote {STATE} ({state.size} bytes of emulator state; {installed()})")
 
 

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from algorithms import a3c, icm
+from algorithms import a3c, hogwild, icm
 from harness.envs import mario
 from harness.spec import RunSpec
 
@@ -56,7 +56,7 @@ def _train(algorithm: str, workers: int, steps: int) -> float:
     problem = a3c.Problem("dense", config, bonus)
     spec = RunSpec(algorithm, mario.FAMILY, "dense", 0, steps=steps * workers, eval_every=steps * workers)
     start = time.perf_counter()
-    for _ in a3c.hogwild(SimpleNamespace(spec=spec), problem):
+    for _ in hogwild.hogwild(SimpleNamespace(spec=spec), problem):
         pass
     return time.perf_counter() - start
 

@@ -18,7 +18,8 @@ import time
 import pytest
 
 from harness import registry, runner
-from harness.spec import RunSpec, resolve
+from harness.resolve import resolve
+from harness.spec import RunSpec
 from harness.telemetry import Recording, RecordOptions
 
 from .conftest import RATES

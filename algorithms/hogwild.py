@@ -1,0 +1,449 @@
+"""The Hogwild advantage actor-critic of A3C (Mnih et al. 2016; thesis 3.1): the library of algorithms/a3c.py
+(Mario), algorithms/icm.py (A3C with a curiosity bonus) and algorithms/temporal_cortex.py; each supplies a `Problem`.
+
+`workers` spawned processes each play their own env with a local copy of the shared network, and every `n_steps`
+push the gradient of their n-step actor-critic loss (GAE advantages, entropy bonus, clipped gradient norm) into the
+shared parameters through one shared Adam whose moments and step counts live in shared memory too. The run's own
+process is the evaluation worker: whenever the shared step counter passes a multiple of the evaluation interval, the
+worker that passed it sends a copy of the weights, which the run evaluates while training goes on. With `workers=1`
+a run is deterministic (same spec and seed, same numbers); with more it is not, as Hogwild's interleaving of
+updates depends on the OS scheduler.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import queue
+import traceback
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Generic, Protocol, TypeVar
+
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+from torch import nn
+from torch.nn import functional as F
+
+from harness.plugin import NULL_ROLLOUT, RunContext, RunSpec, exit_with_parent
+
+POLL_S = 0.25  # how often the evaluation worker looks at the training workers' health
+
+State = tuple[torch.Tensor, torch.Tensor]  # the LSTM's (h, c)
+
+
+@dataclass(frozen=True)
+class ActorCriticConfig:
+    """The actor-critic's settings; a plugin's config extends it (A3C's defaults)."""
+
+    workers: int = 2  # Hogwild training processes (1: a deterministic run)
+    lr: float = 1e-4  # the shared Adam's learning rate
+    gamma: float = 0.9  # discount per agent step
+    gae_lambda: float = 1.0  # GAE's lambda (1: n-step returns minus the values)
+    entropy_coef: float = 0.01  # weight of the entropy bonus
+    value_coef: float = 0.5  # weight of the value loss
+    n_steps: int = 50  # agent steps per update (fewer when the episode ends first)
+    max_grad_norm: float = 40.0  # each update's gradient norm is clipped to this
+
+
+C = TypeVar("C", bound=ActorCriticConfig)
+
+
+class RecurrentActorCritic(nn.Module):
+    """encoder -> LSTMCell(features, hidden) -> policy logits over `n_actions` and a value (one trunk
+    for both, as GAE suggests). The caller builds the encoder before the LSTM, policy and value layers."""
+
+    def __init__(self, encoder: nn.Module, features: int, n_actions: int, hidden: int) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.lstm = nn.LSTMCell(features, hidden)
+        self.policy = nn.Linear(hidden, n_actions)
+        self.value = nn.Linear(hidden, 1)
+        self.hidden = hidden
+
+    def initial_state(self, batch: int = 1) -> State:
+        device = self.value.weight.device
+        return torch.zeros(batch, self.hidden, device=device), torch.zeros(batch, self.hidden, device=device)
+
+    def forward(self, x: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
+        h, c = self.lstm(self.encoder(x), state)
+        return self.policy(h), self.value(h).squeeze(-1), (h, c)
+
+
+class SharedAdam(torch.optim.Adam):
+    """Adam whose state is created at once and placed in shared memory, step counts included, so
+    every Hogwild worker updates the same moments and bias correction counts all their steps."""
+
+    def __init__(self, params: Any, lr: float) -> None:
+        super().__init__(params, lr=lr, foreach=False)
+        for group in self.param_groups:
+            for p in group["params"]:
+                self.state[p] = {
+                    "step": torch.zeros((), dtype=torch.float32).share_memory_(),
+                    "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format).share_memory_(),
+                    "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format).share_memory_(),
+                }
+
+
+def advantages(rewards: torch.Tensor, values: torch.Tensor, bootstrap: float, gamma: float, lam: float) -> torch.Tensor:
+    """Generalised advantage estimates for one segment (bootstrap = V of the state after it, 0 at
+    the episode's end). With lam = 1 they are the n-step returns minus the values."""
+    adv = torch.zeros_like(rewards)
+    running: float | torch.Tensor = 0.0
+    next_value: float | torch.Tensor = bootstrap
+    for t in reversed(range(len(rewards))):
+        delta = rewards[t] + gamma * next_value - values[t]
+        running = delta + gamma * lam * running
+        adv[t], next_value = running, values[t]
+    return adv
+
+
+def actor_critic_loss(
+    logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor, adv: torch.Tensor, config: ActorCriticConfig
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """Policy gradient with GAE advantages + value regression - entropy bonus, summed over the segment as in A3C."""
+    logp = F.log_softmax(logits, -1)
+    entropy = -(logp.exp() * logp).sum(-1)
+    policy = -(logp.gather(1, actions[:, None]).squeeze(1) * adv.detach()).sum()
+    value = 0.5 * (adv.detach() + values.detach() - values).pow(2).sum()
+    loss = policy + config.value_coef * value - config.entropy_coef * entropy.sum()
+    return loss, {"loss_policy": policy.item(), "loss_value": value.item(), "entropy": entropy.mean().item()}
+
+
+class Bonus(Protocol):
+    """An exploration bonus trained with the policy (ICM): its module lives in shared memory."""
+
+    @property
+    def module(self) -> nn.Module: ...
+    def rewards(self, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor: ...
+    def loss(
+        self, policy_loss: torch.Tensor, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float]]: ...
+    def replace_extrinsic(self) -> bool: ...  # True: the bonus replaces the env's reward instead of adding to it
+
+
+@dataclass
+class Problem(ABC, Generic[C]):
+    """What the Hogwild loop trains: built again in every worker process (so it must pickle)."""
+
+    reward: str
+    config: C
+    bonus: Callable[[], Bonus] | None = None  # module-level or functools.partial: it must pickle
+    device: str = "cpu"  # where workers and evaluation compute; shared weights and Adam state stay in CPU shared memory
+
+    def make_bonus(self) -> Bonus | None:
+        return self.bonus() if self.bonus is not None else None
+
+    # The env's side: make_env, a fresh env (gymnasium's API; a training worker calls reset(seed=rank) first, then
+    # reset()); make_model, a fresh network (the shared one is built after torch.manual_seed(run seed)); inputs, an
+    # observation as the model's batch-1 input on the problem's device; finished, the figures of a finished episode
+    # (sent by the worker); train_figures, the learning curve's figures of the training episodes since the last row.
+    @abstractmethod
+    def make_env(self) -> Any: ...
+    @abstractmethod
+    def make_model(self) -> RecurrentActorCritic: ...
+    @abstractmethod
+    def inputs(self, obs: Any) -> torch.Tensor: ...
+    @abstractmethod
+    def finished(self, info: dict[str, Any], steps: int, ret: float) -> dict[str, Any]: ...
+    @abstractmethod
+    def train_figures(self, episodes: list[dict[str, Any]]) -> dict[str, float]: ...
+
+    def schedule(self, spec: RunSpec) -> tuple[int, int]:
+        """(budget, evaluation interval) in agent steps, the unit of the shared counter."""
+        _, budget = spec.budget
+        assert budget is not None, "the spec is resolved"
+        return budget, spec.eval_every or budget
+
+    # What `evaluate` reports and records (a problem with its own evaluation needs none of them): summarise:
+    # the evaluation figures from its episodes' `finished` figures; record_view, before a recorded step: what
+    # the agent saw to choose (nothing here); record_step, after it: its figures, then the recording's next
+    # step; record_outcome: the episode's outcome (here its return, `finished`'s "ret", and the bonus's).
+    def summarise(self, episodes: list[dict[str, Any]]) -> dict[str, float]:
+        return _means(episodes)
+
+    def record_view(self, rec: Any, env: Any, obs: Any) -> None: ...
+
+    def record_step(self, rec: Any, info: dict[str, Any], action: int, reward_ext: float, reward_int: float) -> None:
+        rec.scalar("reward_ext", reward_ext)
+        rec.scalar("reward_int", reward_int)
+        rec.scalar("action", action)
+        rec.next()
+
+    def record_outcome(self, rec: Any, episode: dict[str, Any], reward_int: float) -> None:
+        rec.outcome(return_ext=episode["ret"], return_int=reward_int)
+
+
+def sync_grads(local: nn.Module, shared: nn.Module) -> None:
+    for lp, sp in zip(local.parameters(), shared.parameters(), strict=True):
+        sp._grad = lp.grad if lp.grad is None or lp.grad.device == sp.device else lp.grad.to(sp.device)
+
+
+def snapshot(model: nn.Module, bonus: Bonus | None) -> bytes:
+    """The weights as bytes: a queue would pass tensors as shared-memory handles, which die with their worker."""
+    state = {"model": model.state_dict()}
+    if bonus is not None:
+        state["bonus"] = bonus.module.state_dict()
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    return buf.getvalue()
+
+
+def weights(blob: bytes) -> dict[str, Any]:
+    return torch.load(io.BytesIO(blob), weights_only=True)
+
+
+@dataclass
+class Shared:
+    """The objects every worker process gets (all shared memory or multiprocessing primitives)."""
+
+    model: RecurrentActorCritic
+    bonus: Bonus | None
+    optimizer: SharedAdam
+    counter: Any  # mp.Value: agent steps taken by all workers
+    stop: Any  # mp.Event
+    messages: Any  # mp.Queue to the evaluation worker
+
+
+def worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, budget: int, every: int, parent: int) -> None:
+    """One Hogwild training worker: it reports episodes, losses, snapshots and errors on the queue, and it ends
+    with the run's process (`parent`), even when that one is killed."""
+    exit_with_parent(parent, poll_s=POLL_S)
+    try:
+        torch.set_num_threads(1)
+        torch.manual_seed(seed * 1_000 + rank)
+        _train_worker(rank, problem, shared, budget, every)
+        shared.messages.put(("exit", rank, 0, None))
+    except Exception:
+        shared.messages.put(("error", rank, 0, traceback.format_exc()))
+        raise SystemExit(1) from None
+
+
+def _train_worker(rank: int, problem: Problem[Any], shared: Shared, budget: int, every: int) -> None:
+    config, dev = problem.config, problem.device
+    env, local, bonus = problem.make_env(), problem.make_model().to(dev), problem.make_bonus()
+    pairs: list[tuple[nn.Module, nn.Module]] = [(local, shared.model)]  # (local, shared): the policy's, the bonus's
+    if bonus is not None and shared.bonus is not None:
+        pairs.append((bonus.module.to(dev), shared.bonus.module))
+    obs, _ = env.reset(seed=rank)  # the env's stream for this worker; the policy's sampling varies too
+    x, state = problem.inputs(obs), local.initial_state()  # each observation is turned into network input once
+    ep_steps, ep_ret, ep_int = 0, 0.0, 0.0
+    while not shared.stop.is_set():
+        with shared.counter.get_lock():
+            left = budget - shared.counter.value
+        if left <= 0:
+            return
+        for mine, theirs in pairs:
+            mine.load_state_dict(theirs.state_dict())
+        state = (state[0].detach(), state[1].detach())
+        segment, done = [], False  # (input, next input, logits, value, action, reward) per step
+        for _ in range(min(config.n_steps, left)):
+            logits, value, state = local(x, state)
+            action = int(torch.multinomial(F.softmax(logits, -1), 1).item())
+            obs, reward, terminated, truncated, info = env.step(action)
+            x_next = problem.inputs(obs)
+            segment.append((x, x_next, logits, value, action, float(reward)))
+            x = x_next
+            ep_ret += float(reward)
+            if done := bool(terminated or truncated):
+                break
+        seg_obs, seg_next, logits_l, values_l, actions, rewards = zip(*segment, strict=True)
+        steps = len(actions)
+        ep_steps += steps
+        acts, r = torch.tensor(actions, device=dev), torch.tensor(rewards, device=dev)
+        obs_t, next_t = torch.cat(seg_obs), torch.cat(seg_next)
+        if bonus is not None:
+            r_int = bonus.rewards(obs_t, next_t, acts)
+            ep_int += float(r_int.sum())
+            r = r_int if bonus.replace_extrinsic() else r + r_int
+        bootstrap = 0.0
+        if not done:
+            with torch.no_grad():
+                bootstrap = float(local(x, state)[1])
+        values = torch.cat(values_l)
+        adv = advantages(r, values.detach(), bootstrap, config.gamma, config.gae_lambda)
+        loss, stats = actor_critic_loss(torch.cat(logits_l), values, acts, adv, config)
+        if bonus is not None:
+            loss, extra = bonus.loss(loss, obs_t, next_t, acts)
+            stats.update(extra)
+        shared.optimizer.zero_grad()
+        for mine, _ in pairs:
+            mine.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_([p for mine, _ in pairs for p in mine.parameters()], config.max_grad_norm)
+        for mine, theirs in pairs:
+            sync_grads(mine, theirs)
+        shared.optimizer.step()
+        with shared.counter.get_lock():
+            before = shared.counter.value
+            shared.counter.value = after = before + steps
+        shared.messages.put(("update", rank, after, stats))
+        if done:
+            figures = problem.finished(info, ep_steps, ep_ret)
+            shared.messages.put(("episode", rank, after, {**figures, "return_int": ep_int} if bonus is not None else figures))
+            obs, _ = env.reset()
+            x = problem.inputs(obs)
+            state, ep_steps, ep_ret, ep_int = local.initial_state(), 0, 0.0, 0.0
+        if after // every > before // every or after >= budget:
+            shared.messages.put(("snapshot", rank, after, snapshot(shared.model, shared.bonus)))
+
+
+def hogwild(ctx: RunContext, problem: Problem[Any]) -> Iterator[tuple[int, int, dict[str, Any], dict[str, float]]]:
+    """Train with `problem.config.workers` Hogwild workers until the step budget is spent.
+
+    Yields (env_step, training episodes, weights snapshot, training figures since the last snapshot) at
+    step 0, each time the shared counter passes a multiple of the evaluation interval, and at the end.
+    A worker that raises or dies stops the run within POLL_S seconds with its error."""
+    config, spec = problem.config, ctx.spec
+    budget, every = problem.schedule(spec)
+    torch.manual_seed(spec.seed)
+    model, bonus = problem.make_model().share_memory(), problem.make_bonus()
+    if bonus is not None:
+        bonus.module.share_memory()
+    params = list(model.parameters()) + (list(bonus.module.parameters()) if bonus is not None else [])
+    mpctx = mp.get_context("spawn")
+    shared = Shared(model, bonus, SharedAdam(params, config.lr), mpctx.Value("q", 0), mpctx.Event(), mpctx.Queue())
+    procs = [
+        mpctx.Process(target=worker, args=(r, spec.seed, problem, shared, budget, every, os.getpid()), name=f"a3c-worker-{r}", daemon=True)
+        for r in range(config.workers)
+    ]
+    initial = snapshot(model, bonus)  # before any worker can update the shared weights
+    for p in procs:
+        p.start()
+    try:
+        yield 0, 0, weights(initial), {}
+
+        def get() -> tuple[str, int, int, Any]:
+            while True:
+                try:
+                    return shared.messages.get(timeout=POLL_S)
+                except queue.Empty:
+                    _check_alive(procs, exited)
+
+        exited: set[int] = set()
+        for step, finished, body, figures in collect(get, exited, len(procs), budget, problem):
+            yield step, finished, weights(body), figures
+    finally:
+        shared.stop.set()
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=5)
+
+
+def collect(
+    get: Callable[[], tuple[str, int, int, Any]], exited: set[int], workers: int, budget: int, problem: Problem[Any]
+) -> Iterator[tuple[int, int, bytes, dict[str, float]]]:
+    """The learning curve's rows from the workers' messages (kind, rank, shared step, body), until every
+    worker has exited: (step, episodes so far, weights snapshot, training figures).
+
+    Several workers may pass the budget (each ends the segment it started); the last row is the newest of
+    their snapshots and waits until all have exited, so no episode or loss comes after it (a worker stops
+    only once some worker's update has passed the budget and sent its snapshot)."""
+    tally = Tally(problem)
+    last = 0
+    final: tuple[int, bytes] | None = None
+    while len(exited) < workers:
+        kind, who, step, body = get()
+        if kind == "error":
+            # One line for the terminal; the worker's traceback is the cause, kept in failed.json.
+            raise RuntimeError(f"A3C worker {who} failed: {body.strip().splitlines()[-1]}") from WorkerError(body)
+        if kind == "exit":
+            exited.add(who)
+        elif kind in ("update", "episode"):
+            tally.add(kind, step, body)
+        elif kind == "snapshot" and step >= budget:
+            if final is None or step > final[0]:
+                final = (step, body)
+        elif kind == "snapshot" and step > last:
+            last = step
+            yield step, tally.upto(step), body, tally.figures()
+    if final is not None and final[0] > last:
+        yield final[0], tally.upto(None), final[1], tally.figures()
+
+
+class Tally:
+    """Training figures for the rows of the learning curve, by the shared step count each episode and
+    update was counted at: a row at step S has what was counted at or before S and had not been reported
+    yet. Messages of different workers can arrive out of order; a late one goes into the next row."""
+
+    def __init__(self, problem: Problem[Any]) -> None:
+        self.problem = problem
+        self.pending: list[tuple[int, str, Any]] = []
+        self.taken: list[tuple[int, str, Any]] = []
+        self.finished = 0
+
+    def add(self, kind: str, step: int, body: Any) -> None:
+        self.pending.append((step, kind, body))
+
+    def upto(self, step: int | None) -> int:
+        """Take what was counted at or before `step` (all when None); returns the episodes reported so far."""
+        self.taken = [m for m in self.pending if step is None or m[0] <= step]
+        self.pending = [m for m in self.pending if step is not None and m[0] > step]
+        self.finished += sum(kind == "episode" for _, kind, _ in self.taken)
+        return self.finished
+
+    def figures(self) -> dict[str, float]:
+        episodes = [body for _, kind, body in self.taken if kind == "episode"]
+        losses = [body for _, kind, body in self.taken if kind == "update"]
+        return {**self.problem.train_figures(episodes), **_means(losses)}
+
+
+def _means(rows: list[dict[str, Any]]) -> dict[str, float]:
+    keys = {k for row in rows for k in row}
+    return {k: float(np.mean([row[k] for row in rows if k in row])) for k in sorted(keys)}
+
+
+class WorkerError(Exception):
+    """A training worker's traceback, as text (the exception itself stayed in its process)."""
+
+
+def _check_alive(procs: list[Any], exited: set[int]) -> None:
+    for rank, p in enumerate(procs):
+        if rank not in exited and p.exitcode is not None:
+            how = f"was killed by signal {-p.exitcode}" if p.exitcode < 0 else f"exited with code {p.exitcode}"
+            raise RuntimeError(f"A3C worker {rank} {how} before finishing")
+
+
+def evaluate(
+    problem: Problem[Any], env: Any, saved: dict[str, Any], seed: int, episodes: int, record: Callable[[int], Any] | None = None
+) -> dict[str, float]:
+    """Play `episodes` episodes of the weights `saved` with actions sampled from the policy (in a
+    deterministic env a greedy policy would play one episode `episodes` times). `record(e)`
+    (ctx.rollout) gives episode e's recorder: the problem's record_* hooks only read, so the sampled
+    actions, from their own generator, are the same recorded or not."""
+    dev, model = problem.device, problem.make_model().to(problem.device)
+    model.load_state_dict(saved["model"])
+    bonus = problem.make_bonus()
+    if bonus is not None:
+        bonus.module.to(dev).load_state_dict(saved["bonus"])
+    played, intrinsic = [], []
+    with torch.inference_mode():
+        for e in range(episodes):
+            gen = torch.Generator().manual_seed(seed * 1_000 + e)
+            with record(e) if record is not None else NULL_ROLLOUT as rec:
+                obs, _ = env.reset()
+                state, steps, ret, r_int, done = model.initial_state(), 0, 0.0, 0.0, False
+                x = problem.inputs(obs)
+                while not done:
+                    logits, _, state = model(x, state)
+                    action = int(torch.multinomial(F.softmax(logits, -1).cpu(), 1, generator=gen).item())
+                    if rec.active:
+                        problem.record_view(rec, env, obs)
+                    obs, reward, terminated, truncated, info = env.step(action)
+                    x_next = problem.inputs(obs)
+                    step_int = 0.0 if bonus is None else float(bonus.rewards(x, x_next, torch.tensor([action], device=dev)).sum())
+                    r_int += step_int
+                    steps, ret, done = steps + 1, ret + float(reward), terminated or truncated
+                    if rec.active:
+                        problem.record_step(rec, info, action, float(reward), step_int)
+                    x = x_next
+                played.append(problem.finished(info, steps, ret))
+                problem.record_outcome(rec, played[-1], r_int)
+            intrinsic.append(r_int)
+    figures = problem.summarise(played)
+    if bonus is not None:
+        figures["return_int"] = float(np.mean(intrinsic))
+    return figures

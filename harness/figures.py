@@ -1,0 +1,169 @@
+"""Learning-curve figures of an experiment: mean over seeds with a 95% bootstrap band, one PNG per experiment.
+
+Curves come from each complete run's metrics.csv; matplotlib (Agg backend) is imported only when a
+figure is drawn.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.atomic import atomic_write
+from harness.envs import FAMILIES
+from harness.results import ExperimentRuns, Run, complete_values
+from harness.stats import CURVE_RESAMPLES, mean_ci
+
+
+@dataclass(frozen=True)
+class FigureLayout:
+    """How an experiment's learning curves are drawn: which figure, against what, one panel per what."""
+
+    x: str
+    y: str
+    xlabel: str
+    ylabel: str
+    panels: str  # "reward": one panel per reward setting; "compare": one panel per algorithm against `baseline`
+    baseline: str | None = None  # drawn in every panel ("compare") or as a horizontal level ("reward")
+    reference: tuple[str, str] | None = None  # (algorithm, reward) drawn as a horizontal line in every panel
+    stages: bool = False  # mark stage boundaries (metrics.csv's stage column)
+
+
+LAYOUTS = {
+    "fig11": FigureLayout(
+        "env_step", "progress_mean", "env steps", "progress (fraction of level 1-1)", "reward", reference=("random", "none")
+    ),
+    "fig12": FigureLayout("episode", "success_rate", "training episodes", "success rate", "compare", baseline="bc-e2e", stages=True),
+    # the sequencer's training episodes (its behaviours' own BC episodes come before and are not on the axis); bc-e2e's final
+    # success after its 20000 episodes as the reference level
+    "cortex": FigureLayout(
+        "episode", "success_rate", "sequencer training episodes", "success rate", "reward", reference=("bc-e2e", "sparse")
+    ),
+}
+STAGE_STYLES = {"manipulate": ("dimgrey", "--"), "retract": ("black", ":")}
+
+
+def _layout(er: ExperimentRuns) -> FigureLayout:
+    if er.experiment.name in LAYOUTS:
+        return LAYOUTS[er.experiment.name]
+    family = FAMILIES.get(er.cells[0][1])
+    metric = family.metric_names[0] if family else "success_rate"
+    return FigureLayout("episode", metric, "episodes", metric, "reward")
+
+
+def curve(runs: list[Run], x: str, y: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and 95% interval over seeds on the union of evaluation points; each seed interpolated
+    inside its own range only (seeds stop at different points when stages end early)."""
+    series = []
+    for r in runs:
+        m = r.metrics()
+        if m.empty or x not in m or y not in m:
+            continue
+        if "stage" in m:
+            m = m[m["stage"] != "final"]
+        m = m.dropna(subset=[y]).groupby(x, as_index=False)[y].last()
+        series.append((m[x].to_numpy(float), m[y].to_numpy(float)))
+    if not series:
+        return (np.array([]),) * 4
+    grid = np.unique(np.concatenate([s[0] for s in series]))
+    table = np.full((len(series), len(grid)), np.nan)
+    for i, (xs, ys) in enumerate(series):
+        inside = (grid >= xs[0]) & (grid <= xs[-1])
+        table[i, inside] = np.interp(grid[inside], xs, ys)
+    mean, low, high = (np.full(len(grid), np.nan) for _ in range(3))
+    for j in range(len(grid)):
+        col = table[:, j][~np.isnan(table[:, j])]
+        est = mean_ci(col, CURVE_RESAMPLES)
+        mean[j], low[j], high[j] = est.mean, est.low, est.high
+    return grid, mean, low, high
+
+
+def _stage_boundaries(runs: list[Run], x: str) -> list[tuple[str, float]]:
+    """(stage, x where it began) for every seed: the first evaluation point of each later stage."""
+    marks = []
+    for r in runs:
+        m = r.metrics()
+        if m.empty or "stage" not in m:
+            continue
+        m = m[m["stage"] != "final"]
+        previous = None
+        for stage, at in zip(m["stage"], m[x], strict=True):
+            if previous is not None and stage != previous:
+                marks.append((str(stage), float(at)))
+            previous = stage
+    return marks
+
+
+def _draw(ax: Any, runs: list[Run], layout: FigureLayout, label: str, colour: str) -> None:
+    grid, mean, low, high = curve(runs, layout.x, layout.y)
+    if not len(grid):
+        ax.text(0.5, 0.5, f"{label}: no complete runs", transform=ax.transAxes, ha="center")
+        return
+    n = sum(r.status == "complete" for r in runs)
+    ax.plot(grid, mean, color=colour, label=f"{label} (n={n})")
+    ax.fill_between(grid, low, high, color=colour, alpha=0.2, linewidth=0)
+    finals = [(r.summary.get("episodes" if layout.x == "episode" else "env_steps"), r.summary.get(layout.y)) for r in runs]
+    finals = [(a, b) for a, b in finals if isinstance(a, (int, float)) and isinstance(b, (int, float))]
+    if finals and layout.stages:
+        ax.scatter(
+            *zip(*finals, strict=True), marker="*", s=60, color=colour, zorder=3, label=f"{label}: final, every behaviour (per seed)"
+        )
+
+
+def write_figures(er: ExperimentRuns, folder: Path) -> list[Path]:
+    """The experiment's figure (PNG, Agg backend): one panel per reward setting or per compared algorithm."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    layout = _layout(er)
+    panels: list[tuple[str, list[str], str]]  # (reward, algorithms drawn, title) per panel
+    if layout.panels == "compare":
+        baseline = layout.baseline
+        assert baseline is not None, "a compare layout names its baseline"
+        panels = [(c[2], [baseline, c[0]], f"{c[0]} vs {baseline}") for c in er.cells if c[0] != baseline]
+    else:
+        rewards = list(dict.fromkeys(c[2] for c in er.cells))
+        drawn = [(r, [c[0] for c in er.cells if c[2] == r and (c[0], c[2]) != layout.reference]) for r in rewards]
+        panels = [(r, algos, f"reward: {r}") for r, algos in drawn if algos]
+    ncols = 2 if len(panels) == 4 else len(panels)
+    nrows = math.ceil(len(panels) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.6 * nrows), sharey=True, squeeze=False)
+    colours = dict(zip(dict.fromkeys(c[0] for c in er.cells), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4, strict=False))
+    for ax, (reward, algos, title) in zip(axes.flat, panels, strict=True):
+        for algo in algos:
+            runs = [r for r in er.runs if r.cell[0] == algo and r.cell[2] == reward]
+            _draw(ax, runs, layout, algo, colours[algo])
+            if layout.stages and algo != layout.baseline:
+                seen = set()
+                for stage, at in _stage_boundaries(runs, layout.x):
+                    lbl = f"{stage} begins (per seed)" if stage not in seen else None
+                    colour, style = STAGE_STYLES.get(stage, ("grey", "-."))
+                    ax.axvline(at, color=colour, linestyle=style, linewidth=0.8, label=lbl)
+                    seen.add(stage)
+        if layout.reference:
+            ref = complete_values(er.find_cell(*layout.reference), layout.y)
+            if ref:
+                est = mean_ci(ref)
+                ax.axhline(est.mean, color="black", linestyle="--", linewidth=1, label=f"{layout.reference[0]}, final (n={est.n})")
+                if est.n >= 2:
+                    ax.axhspan(est.low, est.high, color="black", alpha=0.08, linewidth=0)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(layout.xlabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    for row in axes:
+        row[0].set_ylabel(layout.ylabel)
+    fig.suptitle(f"{er.experiment.name} ({er.profile} profile): mean over seeds, 95% bootstrap band", fontsize=10)
+    fig.tight_layout()
+    path = folder / f"{er.experiment.name}.png"
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110))  # the temporary name ends in .png: savefig writes PNG
+    finally:
+        plt.close(fig)
+    return [path]
