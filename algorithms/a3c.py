@@ -41,13 +41,12 @@ class A3CConfig(hogwild.ActorCriticConfig):
 
 def check_config(config: A3CConfig) -> None:
     """One sentence for values that would make the run meaningless or hang."""
-    for key in ("workers", "n_steps", "frame_skip", "frame_stack"):
+    hogwild.check_actor_critic(config, "a3c")
+    for key in ("frame_skip", "frame_stack"):
         if getattr(config, key) < 1:
             raise InputError(f"{key} must be at least 1, not {getattr(config, key)}")
     if config.stall_steps < 0:
         raise InputError(f"stall_steps must be 0 (off) or more, not {config.stall_steps}")
-    if not 0 < config.gamma <= 1 or not 0 <= config.gae_lambda <= 1:
-        raise InputError("gamma must lie in (0, 1] and gae_lambda in [0, 1]")
 
 
 def preprocess(config: A3CConfig) -> mario.Preprocess:

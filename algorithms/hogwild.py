@@ -27,7 +27,8 @@ import torch.multiprocessing as mp
 from torch import nn
 from torch.nn import functional as F
 
-from harness.plugin import NULL_ROLLOUT, RunContext, RunSpec, exit_with_parent
+from algorithms.hogwild_rows import collect, means
+from harness.plugin import NULL_ROLLOUT, InputError, RunContext, RunSpec, exit_with_parent
 
 POLL_S = 0.25  # how often the evaluation worker looks at the training workers' health
 
@@ -46,6 +47,19 @@ class ActorCriticConfig:
     value_coef: float = 0.5  # weight of the value loss
     n_steps: int = 50  # agent steps per update (fewer when the episode ends first)
     max_grad_norm: float = 40.0  # each update's gradient norm is clipped to this
+
+
+MAX_WORKERS = 64  # Hogwild workers in one run: more is a typo, not a machine
+
+
+def check_actor_critic(config: ActorCriticConfig, owner: str) -> None:
+    """One sentence for settings that would make the run meaningless, diverge at once or spawn without end."""
+    if not 1 <= config.workers <= MAX_WORKERS or config.n_steps < 1:
+        raise InputError(f"workers of {owner} must lie in 1..{MAX_WORKERS} and n_steps be at least 1")
+    if config.lr <= 0 or config.max_grad_norm <= 0 or config.entropy_coef < 0 or config.value_coef < 0:
+        raise InputError(f"lr and max_grad_norm of {owner} must be above 0, entropy_coef and value_coef at least 0")
+    if not 0 < config.gamma <= 1 or not 0 <= config.gae_lambda <= 1:
+        raise InputError(f"gamma of {owner} must lie in (0, 1] and gae_lambda in [0, 1]")
 
 
 C = TypeVar("C", bound=ActorCriticConfig)
@@ -162,7 +176,7 @@ class Problem(ABC, Generic[C]):
     # the agent saw to choose (nothing here); record_step, after it: its figures, then the recording's next
     # step; record_outcome: the episode's outcome (here its return, `finished`'s "ret", and the bonus's).
     def summarise(self, episodes: list[dict[str, Any]]) -> dict[str, float]:
-        return _means(episodes)
+        return means(episodes)
 
     def record_view(self, rec: Any, env: Any, obs: Any) -> None: ...
 
@@ -331,73 +345,6 @@ def hogwild(ctx: RunContext, problem: Problem[Any]) -> Iterator[tuple[int, int, 
             if p.is_alive():
                 p.terminate()
             p.join(timeout=5)
-
-
-def collect(
-    get: Callable[[], tuple[str, int, int, Any]], exited: set[int], workers: int, budget: int, problem: Problem[Any]
-) -> Iterator[tuple[int, int, bytes, dict[str, float]]]:
-    """The learning curve's rows from the workers' messages (kind, rank, shared step, body), until every
-    worker has exited: (step, episodes so far, weights snapshot, training figures).
-
-    Several workers may pass the budget (each ends the segment it started); the last row is the newest of
-    their snapshots and waits until all have exited, so no episode or loss comes after it (a worker stops
-    only once some worker's update has passed the budget and sent its snapshot)."""
-    tally = Tally(problem)
-    last = 0
-    final: tuple[int, bytes] | None = None
-    while len(exited) < workers:
-        kind, who, step, body = get()
-        if kind == "error":
-            # One line for the terminal; the worker's traceback is the cause, kept in failed.json.
-            raise RuntimeError(f"A3C worker {who} failed: {body.strip().splitlines()[-1]}") from WorkerError(body)
-        if kind == "exit":
-            exited.add(who)
-        elif kind in ("update", "episode"):
-            tally.add(kind, step, body)
-        elif kind == "snapshot" and step >= budget:
-            if final is None or step > final[0]:
-                final = (step, body)
-        elif kind == "snapshot" and step > last:
-            last = step
-            yield step, tally.upto(step), body, tally.figures()
-    if final is not None and final[0] > last:
-        yield final[0], tally.upto(None), final[1], tally.figures()
-
-
-class Tally:
-    """Training figures for the rows of the learning curve, by the shared step count each episode and
-    update was counted at: a row at step S has what was counted at or before S and had not been reported
-    yet. Messages of different workers can arrive out of order; a late one goes into the next row."""
-
-    def __init__(self, problem: Problem[Any]) -> None:
-        self.problem = problem
-        self.pending: list[tuple[int, str, Any]] = []
-        self.taken: list[tuple[int, str, Any]] = []
-        self.finished = 0
-
-    def add(self, kind: str, step: int, body: Any) -> None:
-        self.pending.append((step, kind, body))
-
-    def upto(self, step: int | None) -> int:
-        """Take what was counted at or before `step` (all when None); returns the episodes reported so far."""
-        self.taken = [m for m in self.pending if step is None or m[0] <= step]
-        self.pending = [m for m in self.pending if step is not None and m[0] > step]
-        self.finished += sum(kind == "episode" for _, kind, _ in self.taken)
-        return self.finished
-
-    def figures(self) -> dict[str, float]:
-        episodes = [body for _, kind, body in self.taken if kind == "episode"]
-        losses = [body for _, kind, body in self.taken if kind == "update"]
-        return {**self.problem.train_figures(episodes), **_means(losses)}
-
-
-def _means(rows: list[dict[str, Any]]) -> dict[str, float]:
-    keys = {k for row in rows for k in row}
-    return {k: float(np.mean([row[k] for row in rows if k in row])) for k in sorted(keys)}
-
-
-class WorkerError(Exception):
-    """A training worker's traceback, as text (the exception itself stayed in its process)."""
 
 
 def _check_alive(procs: list[Any], exited: set[int]) -> None:

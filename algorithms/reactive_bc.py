@@ -20,7 +20,17 @@ from torch.nn import functional as F
 
 from harness.envs import fetch
 from harness.envs.fetch import Phase
-from harness.plugin import NULL_ROLLOUT, Algorithm, InputError, RunContext, eval_seed, load_checkpoint, save_checkpoint, train_seed
+from harness.plugin import (
+    NULL_ROLLOUT,
+    Algorithm,
+    InputError,
+    RunContext,
+    eval_seed,
+    input_file,
+    load_checkpoint,
+    save_checkpoint,
+    train_seed,
+)
 
 Recorder = Callable[[int], Any]  # evaluation episode index -> its recorder (ctx.rollout)
 
@@ -66,7 +76,7 @@ SCHEDULES = {
 class BCConfig:
     lr: float = 1e-4
     hidden: int = 128
-    init_from: str = ""  # a checkpoint (.pt) of this algorithm: continue after its last finished stage
+    init_from: str = input_file()  # a checkpoint (.pt) of this algorithm: continue after its last finished stage
     eval_only: bool = False  # evaluate the init_from model with every behaviour learned; no training
 
 

@@ -69,6 +69,7 @@ from harness.plugin import (
     RunContext,
     RunSpec,
     eval_seed,
+    input_file,
     save_checkpoint,
 )
 
@@ -82,7 +83,7 @@ class CortexConfig(hogwild.ActorCriticConfig):
     lr: float = 5e-4
     gamma: float = 0.95
     n_steps: int = 10  # decisions per update (one whole episode in either mode: 3 events, or 10 at decide_every=5)
-    behaviours: str = ""  # a bc-separate-freeze checkpoint.pt or run folder; empty: the run needs one (`needs`)
+    behaviours: str = input_file()  # a bc-separate-freeze checkpoint.pt or run folder; empty: the run needs one (`needs`)
     behaviour_hidden: int = 128  # the behaviours' feature width (checked against the checkpoint)
     decide: str = "events"  # "events": at the scripted phase exits, the author's rewards; "every": every decide_every steps, env reward
     decide_every: int = 5  # env steps per decision in "every" mode (it must divide the 50-step episode)
@@ -224,15 +225,14 @@ def needs(spec: RunSpec, config: CortexConfig) -> dict[str, RunSpec]:
 def validate(config: CortexConfig) -> None:
     """One sentence for a config that cannot run: bad numbers, or behaviours that are not a finished
     bc-separate-freeze model of the expected shape."""
-    for key in ("workers", "n_steps", "decide_every", "lstm", "behaviour_hidden", "bc_eval_every", "bc_eval_episodes"):
+    hogwild.check_actor_critic(config, "temporal-cortex")
+    for key in ("decide_every", "lstm", "behaviour_hidden", "bc_eval_every", "bc_eval_episodes"):
         if getattr(config, key) < 1:
             raise InputError(f"{key} of temporal-cortex must be at least 1, not {getattr(config, key)}")
     if config.decide not in DECIDE:
         raise InputError(f"decide of temporal-cortex must be one of {', '.join(DECIDE)}, not {config.decide!r}")
     if fetch.EPISODE_STEPS % config.decide_every:
         raise InputError(f"decide_every must divide the {fetch.EPISODE_STEPS}-step episode, not {config.decide_every}")
-    if not 0 < config.gamma <= 1 or not 0 <= config.gae_lambda <= 1 or config.lr <= 0:
-        raise InputError("gamma must lie in (0, 1], gae_lambda in [0, 1] and lr above 0")
     if config.behaviours:
         path = checkpoint_path(config.behaviours)
         if not path.is_file():

@@ -6,6 +6,7 @@ pickled object, so loading one can never run code.
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +21,23 @@ def save(path: Path, data: dict[str, Any]) -> None:
     atomic_write(path, lambda tmp: torch.save(data, tmp))
 
 
+MAX_UNPACKED = 1 << 30  # bytes a checkpoint may unpack to: ours are megabytes; more is damage or a zip bomb
+
+
 def load(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if path.exists() and not path.is_file():
+        raise InputError(f"checkpoint {path} is not a regular file")
+    if zipfile.is_zipfile(path):
+        try:
+            with zipfile.ZipFile(path) as zf:
+                unpacked = sum(info.file_size for info in zf.infolist())
+        except (zipfile.BadZipFile, OSError):
+            unpacked = 0  # torch.load says what is wrong with it
+        if unpacked > MAX_UNPACKED:
+            raise InputError(
+                f"checkpoint {path} unpacks to {unpacked >> 20} MiB, more than the {MAX_UNPACKED >> 20} MiB a checkpoint may hold"
+            )
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:

@@ -10,8 +10,10 @@ import json
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -19,9 +21,9 @@ from typing import Any
 from harness import registry, runner
 from harness.atomic import atomic_write_text
 from harness.envs import FAMILIES, headline_metrics
-from harness.errors import InputError
+from harness.errors import InputError, Interrupted
 from harness.resolve import resolve
-from harness.spec import RunSpec, builtin_experiments, load_experiment, parse_sets
+from harness.spec import MAX_SEED, RunSpec, builtin_experiments, load_experiment, parse_sets
 from harness.store import Store
 from harness.telemetry import OPTION_KEYS, recording_files, split_options
 
@@ -45,13 +47,24 @@ def positive_int(text: str) -> int:
     return value
 
 
+def folder(text: str) -> str:
+    """A results folder: a non-empty path the file system can name (UTF-8)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a folder, got an empty path")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise argparse.ArgumentTypeError(f"must be a UTF-8 path, got {text.encode('utf-8', 'surrogateescape')!r}") from None
+    return text
+
+
 def seed_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must lie in 0..{MAX_SEED}, got {value}")
     return value
 
 
@@ -80,17 +93,18 @@ def build_parser() -> Parser:
         metavar="KEY=VALUE",
         help="config override; or record_rollouts=N, record_every=K, record=false",
     )
-    p.add_argument("--results", default="results")
+    p.add_argument("--results", type=folder, default="results")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
 
     p = sub.add_parser("reproduce", help="run an experiment's grid under a profile")
     p.add_argument("experiment", help="a built-in experiment name or a path to an experiment .toml")
     p.add_argument("--profile")
     p.add_argument("--seeds", type=positive_int)
-    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
+    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="runs at a time (at most the cores, or 2)")
+    p.add_argument("--oversubscribe", action="store_true", help="allow more --workers than this machine has cores")
     p.add_argument("--executor", choices=runner.EXECUTORS, default="local")
     p.add_argument("--address", help="a running Ray cluster (with --executor ray); default: a new local instance")
-    p.add_argument("--results", default="results")
+    p.add_argument("--results", type=folder, default="results")
     p.add_argument("--no-run", action="store_true", help="run nothing: write the table of what the store holds")
     p.add_argument(
         "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="record_rollouts=N, record_every=K, record=false"
@@ -100,7 +114,7 @@ def build_parser() -> Parser:
     p = sub.add_parser("report", help="tables, figures and the thesis comparison from the stored runs")
     p.add_argument("experiment", nargs="?", help="a built-in experiment name or a path to an experiment .toml (default: every one stored)")
     p.add_argument("--profile", help="the profile whose runs to report (default: the one with most runs stored)")
-    p.add_argument("--results", default="results")
+    p.add_argument("--results", type=folder, default="results")
 
     p = sub.add_parser("compare", help="compare two results stores run by run; exit 1 if a result moved")
     p.add_argument("baseline", help="the results folder to compare against")
@@ -111,7 +125,7 @@ def build_parser() -> Parser:
 
     p = sub.add_parser("view", help="open a run's recording, or an experiment's runs side by side, in the Rerun viewer")
     p.add_argument("target", metavar="RUN_ID|EXPERIMENT")
-    p.add_argument("--results", default="results")
+    p.add_argument("--results", type=folder, default="results")
     p.add_argument("--profile", help="only this profile's runs of the experiment (default: every profile's runs in the store)")
     p.add_argument("--seeds", type=positive_int, help="the experiment's runs for this many seeds (default: its own)")
     p.add_argument("--no-spawn", action="store_true", help="print the recordings' paths instead of opening the viewer")
@@ -199,7 +213,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_device(args.device)
     store = Store(args.results)
     store.check_writable()
-    outcome = runner.execute(resolved, str(store.root), args.device, record)
+    with store.lock(f"rrlbench run {args.algorithm}"):
+        outcome = runner.execute(resolved, str(store.root), args.device, record)
     show(outcome, store)
     return 1 if outcome.status == "failed" else 0
 
@@ -210,6 +225,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     profile = args.profile or exp.default_profile
     if args.address and args.executor != "ray":
         raise InputError("--address names a Ray cluster: give it with --executor ray")
+    cores = max(os.cpu_count() or 1, 2)
+    if args.executor == "local" and args.workers > cores and not args.oversubscribe:
+        raise InputError(f"--workers {args.workers} is more than this machine's {cores} cores; add --oversubscribe if you mean it")
     config, record = split_options(parse_sets(args.sets))
     if config:
         raise InputError(f"reproduce --set takes the recording options only ({', '.join(OPTION_KEYS)}), not {next(iter(config))!r}")
@@ -221,8 +239,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         outcomes = runner.stored(specs, str(store.root))
     else:
         workers = f"{args.workers} {args.executor} workers"
-        print(f"{exp.name} ({profile}): {len(specs)} runs, {workers}, results in {store.root}", file=sys.stderr)
-        outcomes = runner.sweep(specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address, record=record)
+        with store.lock(f"rrlbench reproduce {exp.name} --profile {profile}"):
+            print(f"{exp.name} ({profile}): {len(specs)} runs, {workers}, results in {store.root}", file=sys.stderr)
+            outcomes = runner.sweep(
+                specs, str(store.root), workers=args.workers, executor=args.executor, address=args.address, record=record
+            )
     for o in outcomes:
         show(o, store)
     atomic_write_text(tables / "runs.csv", runner.runs_table(outcomes, profile))
@@ -266,8 +287,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from harness import compare
 
     exp = load_experiment(args.experiment) if args.experiment else None
-    result = compare.compare(Path(args.baseline), Path(args.candidate), exp)
+    if Path(args.baseline).resolve() == Path(args.candidate).resolve():
+        print(
+            f"note: baseline and candidate are the same results folder ({args.baseline}): every run is compared with itself",
+            file=sys.stderr,
+        )
     out = Path(args.out) if args.out else Path(args.candidate) / "tables" / "compare"
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file; give a folder for the tables")
+    result = compare.compare(Path(args.baseline), Path(args.candidate), exp)
     paths = compare.write_tables(result, out, exp.name if exp else "all")
     print(compare.terminal_table(result.rows))
     tally = ", ".join(f"{n} {v}" for v, n in sorted(result.tally().items()))
@@ -339,7 +367,20 @@ def cmd_view(args: argparse.Namespace) -> int:
 COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce, "report": cmd_report, "compare": cmd_compare, "view": cmd_view}
 
 
+def _terminate(signum: int, frame: Any) -> None:
+    raise Interrupted(signum)
+
+
+def stopped(signum: int, done: int, left: int) -> str:
+    """The one line a stopped command leaves: what was kept, and how to go on."""
+    name = signal.Signals(signum).name
+    kept = f"{done} run(s) finished in this sweep are kept; " if done or left else "finished runs are kept; "
+    rest = f"the {left} not finished resume from their last checkpoint (or start again) when you rerun the same command"
+    return f"rrlbench: stopped by {name}: {kept}{rest if left else 'rerun the same command to continue'}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    previous = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() else None
     try:
         args = build_parser().parse_args(argv)
         return COMMANDS[args.command](args)
@@ -347,8 +388,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rrlbench: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("rrlbench: interrupted; finished runs are kept, unfinished ones rerun next time", file=sys.stderr)
-        return 130
+        print(stopped(signal.SIGINT, 0, 0), file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Interrupted as exc:
+        print(stopped(exc.signum, exc.done, exc.left), file=sys.stderr)
+        return 128 + exc.signum
+    except OSError as exc:  # a full disk, a store made read-only mid-sweep: atomic writes leave nothing half-written
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"rrlbench: error: cannot write to the results folder: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

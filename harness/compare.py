@@ -23,6 +23,7 @@ from harness.errors import InputError
 from harness.results import Run, stored_runs
 from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
 from harness.stats import mean_ci
+from harness.store import CHECKSUMS
 from harness.tables import format_cell, to_csv, to_markdown
 
 COLUMNS = (
@@ -75,7 +76,7 @@ def _metrics_table(run: Run, ignore: tuple[str, ...]) -> pd.DataFrame:
 
 
 def _figures(run: Run, ignore: tuple[str, ...]) -> dict[str, Any]:
-    return {k: v for k, v in run.summary.items() if k not in ignore and k != "run_id"}
+    return {k: v for k, v in run.summary.items() if k not in ignore and k not in CHECKSUMS and k != "run_id"}
 
 
 def _numeric(value: Any) -> TypeGuard[int | float]:

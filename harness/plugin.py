@@ -29,6 +29,7 @@ __all__ = [
     "RunSpec",
     "eval_seed",
     "exit_with_parent",
+    "input_file",
     "load_checkpoint",
     "save_checkpoint",
     "train_seed",
@@ -161,6 +162,15 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     from harness import checkpoint
 
     return checkpoint.load(path)
+
+
+INPUT_FILE = "input_file"  # dataclass field metadata: this config key names a file the run reads
+
+
+def input_file(help_default: str = "") -> Any:
+    """A config field naming a file the run reads (a checkpoint, or a run folder for its checkpoint.pt):
+    its content's sha256 enters the run id, so a file replaced at the same path is a new run."""
+    return field(default=help_default, metadata={INPUT_FILE: True})
 
 
 # Episode seeds. Training and evaluation seeds are disjoint by construction (even / odd), and runs

@@ -32,7 +32,8 @@ def reproduce(exp: Experiment, root: Path, workers: int) -> int:
     specs = [resolve(s, reg)[0] for s in exp.runs(PROFILE)]
     store = Store(root)
     store.check_writable()
-    outcomes = runner.sweep(specs, str(store.root), workers=workers, progress=False)
+    with store.lock(f"python -m harness.regress ({exp.name})"):
+        outcomes = runner.sweep(specs, str(store.root), workers=workers, progress=False)
     atomic_write_text(store.table_dir(exp.name) / "runs.csv", runner.runs_table(outcomes, PROFILE))
     failed = [o for o in outcomes if o.status == "failed"]
     for o in failed:

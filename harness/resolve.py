@@ -6,13 +6,16 @@ Everything is validated here, before anything runs, so bad input never reaches a
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import typing
+from pathlib import Path
 from typing import Any
 
 from harness.errors import InputError
-from harness.plugin import Algorithm
+from harness.plugin import INPUT_FILE, Algorithm
 from harness.registry import Registry
-from harness.spec import RunSpec, coerce, positive, run_id
+from harness.spec import MAX_BUDGET, MAX_SEED, RunSpec, coerce, positive, run_id
+from harness.store import CHECKPOINT
 
 
 def resolve_config(algo: Algorithm, overrides: dict[str, Any]) -> Any:
@@ -41,14 +44,16 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
     if spec.reward not in algo.envs[spec.env]:
         supported = ", ".join(algo.envs[spec.env])
         raise InputError(f"{algo.name} does not support reward {spec.reward!r} on {spec.env}; it supports: {supported}")
-    if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
-        raise InputError(f"seed must be a whole number >= 0, got {spec.seed!r}")
+    if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or not 0 <= spec.seed <= MAX_SEED:
+        raise InputError(f"seed must be a whole number from 0 to {MAX_SEED}, got {spec.seed!r}")
     if spec.episodes is not None and spec.steps is not None:
         raise InputError("give a budget in episodes or in steps, not both")
     unit, budget = spec.budget
     if budget is None:
         unit, budget = algo.budget_units[0], algo.default_budget
     budget = positive(unit, budget)
+    if budget > MAX_BUDGET:
+        raise InputError(f"a budget of {budget} {unit} is beyond the {MAX_BUDGET:.0e} a run may take (the thesis's largest is 10M steps)")
     if unit not in algo.budget_units:
         raise InputError(f"{algo.name} takes its budget in {' or '.join(algo.budget_units)}, not {unit}")
     eval_every = spec.eval_every if spec.eval_every is not None else algo.default_eval_every
@@ -59,8 +64,14 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
         raise InputError(f"{algo.name} does not take eval_episodes")
     eval_episodes = positive("eval_episodes", eval_episodes) if eval_episodes is not None else algo.default_eval_episodes
     config = resolve_config(algo, dict(spec.config))
+    files = {
+        f.name: Path(getattr(config, f.name)) for f in dataclasses.fields(config) if f.metadata.get(INPUT_FILE) and getattr(config, f.name)
+    }
+    for key, path in files.items():
+        regular_file(key, path, algo.name)  # before validate, which reads them (a FIFO would block it)
     if algo.validate is not None:
         algo.validate(config)
+    inputs = {key: file_sha256(regular_file(key, path, algo.name)) for key, path in files.items()}
     resolved = RunSpec(
         algorithm=spec.algorithm,
         env=spec.env,
@@ -71,8 +82,32 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
         eval_every=eval_every,
         eval_episodes=eval_episodes,
         config=dataclasses.asdict(config),
+        inputs=inputs,
     )
     return resolved, config
+
+
+MAX_INPUT_BYTES = 4 << 30  # a file a config names: larger than this is not a checkpoint of ours
+
+
+def regular_file(key: str, path: Path, owner: str) -> Path:
+    """The file config key `key` names (a run folder names its checkpoint.pt): a regular file, or one
+    sentence. A missing file is left to the plugin's own check, which says what it expected."""
+    target = path / CHECKPOINT if path.is_dir() else path
+    if target.exists() or target.is_symlink():
+        if not target.is_file():
+            raise InputError(f"config key {key!r} of {owner} names {target}, which is not a regular file")
+        if target.stat().st_size > MAX_INPUT_BYTES:
+            raise InputError(f"config key {key!r} of {owner} names {target}, larger than {MAX_INPUT_BYTES >> 30} GiB")
+    return target
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 MAX_DEPTH = 4  # a run needs a run that needs a run ...: deeper than this is a cycle

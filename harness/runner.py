@@ -11,28 +11,25 @@ from __future__ import annotations
 
 import csv
 import io
-import multiprocessing as mp
-import os
+import math
+import signal
 import traceback
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from harness import registry
+from harness import pool, registry
 from harness.envs import FAMILIES, headline_metrics
-from harness.errors import InputError
-from harness.lifetime import exit_with_parent
+from harness.errors import InputError, Interrupted
 from harness.plugin import Dependency, RunContext
 from harness.provenance import provenance
 from harness.resolve import dependencies, needs, resolve_config
 from harness.spec import RunSpec, run_id
-from harness.store import CHECKPOINT, METRICS, REBUILT, Store
-from harness.telemetry import MetricsLog, Recording, RecordOptions
+from harness.store import CHECKPOINT, CHECKSUMS, METRICS, REBUILT, Store
+from harness.telemetry import MetricsLog, NonFinite, Recording, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
 EXECUTORS = ("local", "ray")
@@ -102,18 +99,29 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     ctx = RunContext(
         spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume, recording=recording, needs=provided
     )
+    error, trace, figures = "", "", {}
     try:
         figures = algo.train(ctx)
         missing = [k for k in ("episodes", "env_steps", *FAMILIES[spec.env].metric_names) if k not in figures]
         if missing:
             raise RuntimeError(f"{spec.algorithm} returned no {', '.join(missing)}")
+        bad = [k for k, v in figures.items() if isinstance(v, float) and not math.isfinite(v)]
+        if bad:
+            raise NonFinite(f"its final figures are not finite ({', '.join(f'{k}={figures[k]}' for k in bad)})")
     except Exception as exc:
-        error = f"{type(exc).__name__}: {exc}"
-        store.fail(rid, error, traceback.format_exc())
-        return Outcome(rid, spec, "failed", error=error, notes=tuple(notes))
+        error, trace = f"{type(exc).__name__}: {exc}", traceback.format_exc()
     finally:
         if recording is not None:  # also after an exception: the recording up to the crash, with its footer
-            recording.close()
+            try:
+                recording.close()
+            except (OSError, RuntimeError) as exc:  # e.g. a full disk: a run whose recording is broken is not complete
+                error = error or f"its recording could not be written ({type(exc).__name__}: {exc})"
+    if error:
+        try:
+            store.fail(rid, error, trace)
+        except OSError:  # the store cannot take even the failure record: the folder stays unfinished, redone next time
+            notes.append("its failure could not be recorded in the store")
+        return Outcome(rid, spec, "failed", error=error, notes=tuple(notes))
     base = {"run_id": rid, "algorithm": spec.algorithm, "env": spec.env, "reward": spec.reward, "seed": spec.seed}
     summary = {**base, **figures, "wall_s": metrics.elapsed()}
     store.finish(rid, summary)
@@ -147,7 +155,7 @@ def provide(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
 
 
 def _figures(summary: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in summary.items() if k not in ("wall_s", "metrics_sha256")}
+    return {k: v for k, v in summary.items() if k not in ("wall_s", *CHECKSUMS)}
 
 
 def _provide(spec: RunSpec, root: str, device: str, record: RecordOptions) -> Outcome:
@@ -156,12 +164,6 @@ def _provide(spec: RunSpec, root: str, device: str, record: RecordOptions) -> Ou
 
 
 # ---------------------------------------------------------------- sweeps
-
-
-def _exit_with_parent(parent: int) -> None:
-    """Pool-worker initializer: end this worker when the sweep's process is gone (SIGTERM, SIGKILL),
-    rather than run on unowned; its unfinished run is resumed or redone by the next sweep."""
-    exit_with_parent(parent)
 
 
 Task = Callable[[RunSpec, str, str, RecordOptions], Outcome]
@@ -174,18 +176,17 @@ def _local(
         for _, spec in todo:
             yield task(spec, root, device, record)
         return
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(task, spec, root, device, record): (rid, spec) for rid, spec in todo}
-        for fut in as_completed(futures):
-            rid, spec = futures[fut]
-            try:
-                yield fut.result()
-            except BrokenProcessPool:
-                Store(root).fail(rid, "its worker process died", "")
-                yield Outcome(rid, spec, "failed", error="its worker process died")
-            except Exception as exc:  # e.g. an unpicklable result
-                yield Outcome(rid, spec, "failed", error=f"{type(exc).__name__}: {exc}")
+    specs = dict(todo)
+    for done in pool.imap(task, [(rid, (spec, root, device, record)) for rid, spec in todo], workers):
+        rid = str(done.key)
+        if done.status == "ok":
+            yield done.value
+        elif done.status == "died":  # killed, out of memory: this run only; the pool goes on with a fresh worker
+            error = f"{done.value} during the run"
+            Store(root).fail(rid, error, "")
+            yield Outcome(rid, specs[rid], "failed", error=error)
+        else:  # raised outside the run's own error handling
+            yield Outcome(rid, specs[rid], "failed", error=str(done.value))
 
 
 def _ray(
@@ -266,6 +267,7 @@ def sweep(
     plan.append([(rid, spec) for rid, spec in todo if rid not in first])
     total = sum(len(wave) for wave in plan)
     ray_was_up = executor == "ray" and _ray_up()
+    finished = 0
     try:
         with tqdm(total=total, desc="runs", unit="run", disable=not progress or not todo, leave=False) as bar:
             for i, wave in enumerate(plan):
@@ -277,7 +279,12 @@ def sweep(
                 for outcome in runs:
                     if outcome.run_id in outcomes:
                         outcomes[outcome.run_id] = outcome
+                        finished += outcome.status == "done"
                     bar.update()
+    except KeyboardInterrupt:
+        raise Interrupted(signal.SIGINT, finished, len(todo) - finished) from None
+    except Interrupted as exc:
+        raise Interrupted(exc.signum, finished, len(todo) - finished) from None
     finally:
         if executor == "ray" and not ray_was_up and _ray_up():
             import ray
@@ -298,7 +305,7 @@ def _ray_up() -> bool:
 
 TABLE_FIRST = ("episodes", "env_steps", *headline_metrics())
 TABLE_LAST = ("wall_s", "error")
-TABLE_DROP = ("metrics_sha256",)
+TABLE_DROP = CHECKSUMS
 
 
 def runs_table(outcomes: list[Outcome], profile: str) -> str:

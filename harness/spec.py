@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -34,6 +35,9 @@ class RunSpec:
     eval_every: int | None = None
     eval_episodes: int | None = None
     config: dict[str, Any] = field(default_factory=dict)
+    # sha256 of each file a config key names (keys declared with plugin.input_file), filled on resolve:
+    # a file replaced at the same path is another run. Left out of to_dict (and the run id) when empty.
+    inputs: dict[str, str] = field(default_factory=dict)
 
     @property
     def budget(self) -> tuple[str, int | None]:
@@ -41,10 +45,18 @@ class RunSpec:
         return ("episodes", self.episodes) if self.episodes is not None else ("steps", self.steps)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        if not out["inputs"]:
+            del out["inputs"]  # runs without input files keep the ids they had before inputs existed
+        return out
 
 
 # ---------------------------------------------------------------- values
+
+
+MAX_SEEDS = 1000  # seeds of one experiment (each seed is a run per cell)
+MAX_SEED = 2**31 - 1  # a run seed (it names a folder and seeds numpy and torch)
+MAX_BUDGET = 10**9  # episodes or steps of one run: the thesis's largest is 10M steps
 
 
 def positive(name: str, value: Any) -> int:
@@ -76,12 +88,16 @@ def coerce(key: str, kind: Any, value: Any, owner: str) -> Any:
     if kind is float:
         if isinstance(value, str):
             try:
-                return float(value)
+                number = float(value)
             except ValueError:
                 raise wrong from None
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        raise wrong
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            number = float(value)
+        else:
+            raise wrong
+        if not math.isfinite(number):
+            raise InputError(f"config key {key!r} of {owner} must be a finite number, got {value!r}")
+        return number
     if kind is str:
         if isinstance(value, str):
             return value
@@ -178,6 +194,8 @@ class Experiment:
             raise InputError(f"experiment {self.name} has no profile {name!r}; profiles: {', '.join(self.profiles)}")
         prof = self.profiles[name]
         n_seeds = positive("--seeds", seeds) if seeds is not None else prof.seeds or self.seeds
+        if n_seeds > MAX_SEEDS:
+            raise InputError(f"{n_seeds} seeds is more than the {MAX_SEEDS} an experiment may run")
         specs = []
         for grid in self.grids:
             for algorithm in grid.algorithms:
@@ -222,7 +240,7 @@ def _run_settings(data: Any, where: str) -> dict[str, Any]:
 
 
 def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
         raise InputError(f"{where} must be a number >= 0, got {value!r}")
     return float(value)
 
@@ -277,6 +295,10 @@ def parse_experiment(text: str, source: str) -> Experiment:
         grids.append(
             Grid(_strings(g.get("algorithms"), f"grid {i + 1} algorithms"), g["env"], _strings(g.get("rewards"), f"grid {i + 1} rewards"))
         )
+    cells = [(a, g.env, r) for g in grids for a in g.algorithms for r in g.rewards]
+    if twice := sorted({c for c in cells if cells.count(c) > 1}):
+        raise InputError(f"{where} names the cell {'/'.join(twice[0])} more than once")
+    named = {a for g in grids for a in g.algorithms}
     profiles = {}
     for pname, p in _table(data["profiles"], f"profiles of {where}").items():
         p = dict(_table(p, f"profile {pname} of {where}"))
@@ -286,6 +308,8 @@ def parse_experiment(text: str, source: str) -> Experiment:
             a: _run_settings(s, f"profile {pname}.algorithms.{a}")
             for a, s in _table(p.pop("algorithms", {}), f"profile {pname}.algorithms").items()
         }
+        if stray := sorted(set(per_algo) - named):
+            raise InputError(f"profile {pname} of {where} sets {stray[0]!r}, which is in no grid")
         profiles[pname] = Profile(str(description), _run_settings(p, f"profile {pname} of {where}"), per_algo, n_seeds)
     if not profiles:
         raise InputError(f"{where} defines no profiles")

@@ -6,18 +6,26 @@ reader never sees half a file. `summary.json` is written last: a run folder with
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import hashlib
+import json
+import math
 import os
 import re
 import tempfile
+import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from harness.atomic import atomic_write_json, read_json
 from harness.errors import InputError
 
+CHECKSUMS = ("metrics_sha256", "summary_sha256")  # summary.json's checks of its files: never figures
 SPEC, METRICS, SUMMARY, FAILED, CHECKPOINT = "spec.json", "metrics.csv", "summary.json", "failed.json", "checkpoint.pt"
+LOCK = ".rrlbench.lock"  # DIR/.rrlbench.lock: held (flock) by the one process that runs into the store
 REBUILT = "rebuilt"  # DIR/rebuilt/: a store of runs trained again because another run needs their checkpoint
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
@@ -45,7 +53,27 @@ def metrics_problem(path: Path, summary: dict[str, Any]) -> str | None:
     last = dict(zip(rows[0], rows[-1], strict=True))
     if (last.get("episode"), last.get("env_step")) != (str(summary.get("episodes")), str(summary.get("env_steps"))):
         return "metrics.csv ends before the summary's final evaluation"
+    for key, value in summary.items():  # the final figures are the last evaluation's: the same numbers in both files
+        if key == "wall_s" or isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not math.isfinite(value):
+            return f"summary.json's {key} is not a finite number"
+        if last.get(key, "") != "" and _number(last[key]) != float(value):
+            return f"summary.json's {key} ({value}) is not the last row of metrics.csv ({last[key]})"
     return None
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def summary_sha256(summary: dict[str, Any]) -> str:
+    """The checksum summary.json carries of itself (every field but this one), so an edited figure shows."""
+    canonical = json.dumps({k: v for k, v in summary.items() if k != "summary_sha256"}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()
 
 
 class Store:
@@ -65,6 +93,34 @@ class Store:
         except OSError as exc:
             raise InputError(f"results folder {self.root} is not writable ({exc.strerror or exc})") from None
 
+    @contextlib.contextmanager
+    def lock(self, what: str) -> Iterator[None]:
+        """Hold the store for one writer (a sweep or a run) or refuse in one sentence. The kernel
+        drops the lock when its process ends, however it ends, so a killed sweep never blocks the next;
+        the file itself only says who holds it."""
+        path = self.root / LOCK
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            f = path.open("a+", encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"results folder {self.root} cannot be locked ({exc.strerror or exc})") from None
+        with f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                f.seek(0)
+                holder = f.read().strip() or "another process"
+                why = f"in use by another rrlbench process ({holder})"
+                raise InputError(f"results folder {self.root} is {why}; wait for it to end or use another --results") from None
+            f.seek(0)
+            f.truncate()
+            f.write(f"pid {os.getpid()}, {what}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+            f.flush()
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
+
     def run_dir(self, run_id: str) -> Path:
         # Run ids come from validated names and a hash, but the store never trusts a string with a path.
         if not _SAFE_NAME.match(run_id) or ".." in run_id:
@@ -80,6 +136,8 @@ class Store:
         data = read_json(folder / SUMMARY)
         if not isinstance(data, dict) or data.get("run_id") != run_id:
             return None, "summary.json is truncated, unreadable or names another run"
+        if "summary_sha256" in data and data["summary_sha256"] != summary_sha256(data):  # runs made before it carry none
+            return None, "summary.json does not match its own checksum (it was edited)"
         problem = metrics_problem(folder / METRICS, data)
         return (None, problem) if problem else (data, None)
 
@@ -108,7 +166,8 @@ class Store:
     def finish(self, run_id: str, summary: dict[str, Any]) -> None:
         """Write summary.json (last, marking the run complete), with metrics.csv's checksum."""
         folder = self.run_dir(run_id)
-        atomic_write_json(folder / SUMMARY, {**summary, "metrics_sha256": file_sha256(folder / METRICS)})
+        doc = {**summary, "metrics_sha256": file_sha256(folder / METRICS)}
+        atomic_write_json(folder / SUMMARY, {**doc, "summary_sha256": summary_sha256(doc)})
 
     def failure(self, run_id: str) -> dict[str, Any] | None:
         """The error record of a run whose last attempt failed, if any."""

@@ -33,6 +33,10 @@ from harness.errors import InputError
 LEADING = ("episode", "env_step", "wall_s")
 
 
+class NonFinite(ValueError):
+    """A figure or loss of a run went NaN or infinite: the run fails with this reason."""
+
+
 class MetricsLog:
     def __init__(self, path: Path, keep_rows: int = 0, elapsed: float = 0.0) -> None:
         """A fresh log, or (resuming) the first `keep_rows` rows already in `path`, with the clock
@@ -58,6 +62,9 @@ class MetricsLog:
         missing = [c for c in ("episode", "env_step") if c not in row]
         if missing:
             raise ValueError(f"a metrics row needs {missing}")
+        bad = [k for k, v in row.items() if isinstance(v, numbers.Real) and not isinstance(v, bool) and not math.isfinite(float(v))]
+        if bad:  # a diverged run fails with this reason rather than being stored as complete
+            raise NonFinite(f"the metrics row at episode {row['episode']} has non-finite {', '.join(f'{k}={row[k]}' for k in bad)}")
         self.columns += [k for k in row if k not in self.columns]
         self.rows.append(row)
         buf = io.StringIO()

@@ -43,13 +43,15 @@ def private_net_available() -> bool:
 
 
 def tree_digest(root: Path) -> dict[str, str]:
-    """Every file under root with its content hash: to show a command changed nothing."""
+    """Every file under root with its content hash: to show a command changed nothing (the store's
+    lock file aside: it says which process last held the store, not what the store holds)."""
     if not root.exists():
         return {}
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+    files = [p for p in sorted(root.rglob("*")) if p.is_file() and p.name != ".rrlbench.lock"]
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
 
 
-CLOCK = ("wall_s", "metrics_sha256")  # wall-clock columns, and the checksum of a file that holds them
+CLOCK = ("wall_s", "metrics_sha256", "summary_sha256")  # wall-clock columns, and the checksums of files that hold them
 
 
 def without_clock(summary: dict) -> dict:

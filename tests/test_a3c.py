@@ -14,7 +14,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from algorithms import a3c, hogwild, icm
+from algorithms import a3c, hogwild, hogwild_rows, icm
 from conftest import CLOCK, cli
 from harness.envs import mario
 
@@ -63,7 +63,7 @@ Row = tuple[int, int, object, dict[str, float]]
 def curve(messages: list[tuple[str, int, int, object]], workers: int = 2, budget: int = 100) -> list[Row]:
     """The rows `hogwild.collect` makes of workers' messages arriving in the given order."""
     stream = iter(messages)
-    return list(hogwild.collect(lambda: next(stream), set(), workers, budget, a3c.Problem("dense", a3c.A3CConfig())))
+    return list(hogwild_rows.collect(lambda: next(stream), set(), workers, budget, a3c.Problem("dense", a3c.A3CConfig())))
 
 
 def episode(progress: float) -> dict[str, float]:
@@ -208,7 +208,7 @@ def test_a_dying_worker_fails_the_run_with_its_error(tmp_path, fault, message):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["a3c", "--reward", "dense", "--set", "workers=0"], "workers must be at least 1"),
+        (["a3c", "--reward", "dense", "--set", "workers=0"], "workers of a3c must lie in 1..64"),
         (["a3c", "--reward", "dense", "--set", "frame_skip=0"], "frame_skip must be at least 1"),
         (["a3c-icm", "--reward", "dense", "--set", "frame_stack=0"], "frame_stack must be at least 1"),
         (["a3c", "--reward", "very-sparse"], "very-sparse"),
