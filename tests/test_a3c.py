@@ -15,7 +15,7 @@ import torch
 import torch.multiprocessing as mp
 
 from algorithms import a3c, hogwild, hogwild_rows, icm
-from conftest import CLOCK, cli
+from conftest import CLOCK, children, cli
 from harness.envs import mario
 
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
@@ -223,18 +223,6 @@ def test_bad_a3c_input_is_one_sentence_exit_2(tmp_path, args, message):
     assert not (tmp_path / "runs").exists()
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
@@ -249,7 +237,7 @@ def test_workers_end_when_the_run_is_killed(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
-        while len(workers := [c for c in _children(proc.pid) if _is_spawned(c)]) < 2:
+        while len(workers := [c for c in children(proc.pid) if _is_spawned(c)]) < 2:
             assert time.monotonic() < deadline, "the workers never started"
             time.sleep(0.5)
     finally:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from test_faults import finished, popen
 
-from conftest import cli, without_clock
+from conftest import children, cli, without_clock
 
 # 8 runs of about 4 s each (the test plugin `counter` sleeps; no simulator), two at a time.
 SWEEP = """name = "stop-sweep"
@@ -59,19 +59,6 @@ def reference(tmp_path_factory) -> tuple[Path, dict[str, dict]]:
     return exp, summaries(root / "results")
 
 
-def children(pid: int) -> list[int]:
-    """The pids whose parent is `pid` (from /proc)."""
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "how, code",
@@ -81,7 +68,10 @@ def test_a_stopped_sweep_ends_in_seconds_starts_nothing_new_and_a_rerun_complete
     exp, expected = reference
     res = tmp_path / "results"
     proc = popen("reproduce", str(exp), "--workers", "2", "--results", str(res), "--no-report")
-    wait_for(lambda: len(started(res)) >= 3, proc)  # two runs in progress, one finished or about to
+    wait_for(lambda: len(started(res)) >= 3, proc)  # the first runs finished, the next two taken
+    # Both workers took their second run within moments of each other; the next are ~3 s away. Signal
+    # in between, so that every run started before the snapshot and none is due to start.
+    time.sleep(1.0)
     before = started(res)
     t0 = time.monotonic()
     if how == "sigint-group":
