@@ -146,7 +146,7 @@ def train_with(ctx: RunContext, problem: Problem) -> dict[str, Any]:
         def record(e: int, steps: int = steps, episodes: int = episodes) -> Any:
             return ctx.rollout(e, episode=episodes, env_step=steps, note=f"evaluation episode {e}, actions sampled from the policy")
 
-        figures = hogwild.evaluate(problem, env, state, eval_seed(ctx.spec.seed, point), ctx.spec.eval_episodes or 1, record)
+        figures = hogwild.evaluate(problem, env, state, eval_seed(ctx.spec.seed, point), ctx.eval_episodes, record)
         ctx.log(episode=episodes, env_step=steps, **figures, **train)
     env.close()
     save_checkpoint(ctx.run_dir / CHECKPOINT, {"config": asdict(problem.config), **state})

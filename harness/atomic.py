@@ -13,6 +13,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+TEMP_GLOB = ".*.tmp*"  # what a write cut off by a kill leaves beside its file (atomic_write's names, telemetry's .sealing.tmp)
+
 
 def _file_mode() -> int:
     mask = os.umask(0)

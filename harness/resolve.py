@@ -6,7 +6,6 @@ Everything is validated here, before anything runs, so bad input never reaches a
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import typing
 from pathlib import Path
 from typing import Any
@@ -15,7 +14,7 @@ from harness.errors import InputError
 from harness.plugin import INPUT_FILE, Algorithm
 from harness.registry import Registry
 from harness.spec import MAX_BUDGET, MAX_SEED, RunSpec, coerce, positive, run_id
-from harness.store import CHECKPOINT
+from harness.store import CHECKPOINT, file_sha256
 
 
 def resolve_config(algo: Algorithm, overrides: dict[str, Any]) -> Any:
@@ -67,11 +66,11 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
     files = {
         f.name: Path(getattr(config, f.name)) for f in dataclasses.fields(config) if f.metadata.get(INPUT_FILE) and getattr(config, f.name)
     }
-    for key, path in files.items():
-        regular_file(key, path, algo.name)  # before validate, which reads them (a FIFO would block it)
+    # Checked before validate, which reads them (a FIFO would block it).
+    targets = {key: regular_file(key, path, algo.name) for key, path in files.items()}
     if algo.validate is not None:
         algo.validate(config)
-    inputs = {key: file_sha256(regular_file(key, path, algo.name)) for key, path in files.items()}
+    inputs = {key: file_sha256(target) for key, target in targets.items()}
     resolved = RunSpec(
         algorithm=spec.algorithm,
         env=spec.env,
@@ -100,14 +99,6 @@ def regular_file(key: str, path: Path, owner: str) -> Path:
         if target.stat().st_size > MAX_INPUT_BYTES:
             raise InputError(f"config key {key!r} of {owner} names {target}, larger than {MAX_INPUT_BYTES >> 30} GiB")
     return target
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 MAX_DEPTH = 4  # a run needs a run that needs a run ...: deeper than this is a cycle

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from harness.atomic import atomic_write_json, read_json
+from harness.atomic import TEMP_GLOB, atomic_write_json, read_json
 from harness.errors import InputError
 
 CHECKSUMS = ("metrics_sha256", "summary_sha256")  # summary.json's checks of its files: never figures
@@ -31,7 +31,12 @@ _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
 def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    """A file's SHA-256, read in blocks (a checkpoint a config names may be large)."""
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def metrics_problem(path: Path, summary: dict[str, Any]) -> str | None:
@@ -156,7 +161,7 @@ class Store:
         stale = [folder / name for name in [FAILED, SUMMARY] + ([] if resume else [METRICS, CHECKPOINT])]
         if not resume:  # a resumed run adds a recording part; a run started afresh records afresh
             stale += list(folder.glob("recording*.rrd"))
-        for path in stale + list(folder.glob(".*.tmp")):
+        for path in stale + list(folder.glob(TEMP_GLOB)):
             path.unlink(missing_ok=True)
         if resume and isinstance(previous := read_json(folder / SPEC), dict):
             spec_doc = {**previous, "resumed": [*previous.get("resumed", []), spec_doc["provenance"]]}

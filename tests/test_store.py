@@ -76,3 +76,16 @@ def test_run_ids_with_path_parts_are_refused(tmp_path):
     for bad in ("../x", "a/b", "", ".hidden"):
         with pytest.raises(InputError):
             Store(tmp_path).run_dir(bad)
+
+
+def test_starting_a_run_again_clears_what_a_cut_off_write_left(tmp_path):
+    """A kill mid-write leaves atomic_write's temporary file (it keeps its file's suffix) or a recording
+    being sealed; the next attempt of the run starts without them."""
+    store = Store(tmp_path)
+    folder = store.run_dir("expert_fetch-pick-place_sparse_s0_0123456789ab")
+    folder.mkdir(parents=True)
+    leftovers = [folder / ".metrics.csv.k2j3h4.tmp.csv", folder / ".spec.json.x9y8.tmp.json", folder / ".recording.rrd.sealing.tmp"]
+    for path in leftovers:
+        path.write_text("half")
+    store.begin(folder.name, {"run_id": folder.name, "provenance": {}})
+    assert sorted(p.name for p in folder.iterdir()) == ["spec.json"]
