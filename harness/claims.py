@@ -1,25 +1,27 @@
 """The thesis's claims (baselines/thesis.toml) and their verdicts against an experiment's stored runs.
 
-A claim names a cell, a metric, a budget and a rule; `judge` applies the rule to the 95% interval
-over seeds and says which numbers decided it.
+A claim names a cell, the measure the thesis plotted (its `metric`), a budget and a rule; `judge`
+applies the rule to the 95% interval over seeds (Student-t of a mean, Welch of a difference: see
+harness.stats) and says which numbers decided it. A claim may name a second measure (`also`) that
+the harness has for the same cell: it is judged by the same rule and shown beside, never instead.
 """
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
 from harness.errors import InputError
-from harness.results import ExperimentRuns, complete_values
-from harness.stats import Estimate, difference_ci, mean_ci
+from harness.results import ExperimentRuns, complete_values, metric_bounds
+from harness.stats import LOW_N, NAN, Estimate, difference_ci, improvement, mean_ci
 
 THESIS = resources.files("baselines") / "thesis.toml"
 CLAIM_COLUMNS = (
-    "claim", "section", "figure", "text", "metric", "budget", "rule", "thesis", "ours", "ci_low", "ci_high",
-    "n_seeds", "verdict", "why",
+    "claim", "section", "figure", "text", "plotted", "metric", "budget", "rule", "thesis", "ours", "ci_low", "ci_high",
+    "method", "n_seeds", "p_value", "p_min", "poi", "verdict", "caveat", "why", "also", "also_ours", "also_low",
+    "also_high", "also_verdict",
 )  # fmt: skip
 VERDICTS = ("reproduced", "not reproduced", "inconclusive", "inconclusive at this budget")
 
@@ -35,7 +37,8 @@ class Claim:
     text: str
     algorithm: str
     reward: str
-    metric: str
+    metric: str  # the measure the thesis plotted, as this harness computes it (a summary.json figure)
+    plotted: str  # what the thesis plotted for this claim, in words
     rule: str
     thesis: Any
     budget_unit: str
@@ -44,13 +47,15 @@ class Claim:
     threshold: float = 0.0
     margin: float = 0.0
     than: tuple[str, str] | None = None  # (algorithm, reward) of the cell compared with
+    than_metric: str = ""  # the compared cell's measure, when the thesis plotted another for it (default: metric)
+    also: str = ""  # a second measure of the claim's cell, judged beside (the default, '', none)
     early: bool = False
     min_seeds: int = 2
     source: str = ""  # where the number comes from when it is not the thesis text (the author's public code)
 
 
 RULES = ("value", "at_least", "at_most", "greater", "not_greater")
-_CLAIM_KEYS = {f.name for f in Claim.__dataclass_fields__.values()} - {"budget_unit"}
+_CLAIM_KEYS = {f.name for f in Claim.__dataclass_fields__.values()} - {"budget_unit", "than_metric"}
 
 
 def parse_claims(text: str, source: str) -> list[Claim]:
@@ -71,6 +76,10 @@ def parse_claims(text: str, source: str) -> list[Claim]:
         if not isinstance(budget, dict) or len(budget) != 1 or next(iter(budget)) not in ("episodes", "steps"):
             raise InputError(f"{where} needs budget = {{ episodes = N }} or {{ steps = N }}")
         than = raw.get("than")
+        if raw.get("also") is not None and raw.get("also") == raw.get("metric"):
+            raise InputError(f"{where}: 'also' names its own metric")
+        if than is not None and (not isinstance(than, dict) or set(than) - {"algorithm", "reward", "metric"}):
+            raise InputError(f"{where}: 'than' takes algorithm, reward and (optionally) metric")
         if (raw["rule"] in ("greater", "not_greater")) != (than is not None):
             raise InputError(f"{where}: rules greater and not_greater (and only they) need 'than'")
         try:
@@ -81,6 +90,7 @@ def parse_claims(text: str, source: str) -> list[Claim]:
                     budget_unit=unit,
                     budget=amount,
                     than=(than["algorithm"], than["reward"]) if than else None,
+                    than_metric=than.get("metric", "") if than else "",
                 )
             )
         except (TypeError, KeyError) as exc:
@@ -95,12 +105,20 @@ def load_claims(path: Any = THESIS) -> list[Claim]:
 
 @dataclass(frozen=True)
 class Verdict:
-    """A claim judged: our estimate (of the difference, for greater and not_greater), one of VERDICTS, and why."""
+    """A claim judged on its metric: our estimate (of the difference, for greater and not_greater),
+    one of VERDICTS and why; `also` the same for the claim's second measure (None without one)."""
 
     claim: Claim
     ours: Estimate
     verdict: str
     why: str
+    poi: Estimate = NAN  # probability of improvement over the `than` cell (rules greater, not_greater)
+    also: Verdict | None = None
+
+    @property
+    def caveat(self) -> str:
+        """'low n' where a cell has fewer than LOW_N seeds: the interval holds its coverage, but is wide."""
+        return "low n" if 0 < self.ours.n < LOW_N else ""
 
 
 def _decide(rule: str, est: Estimate, claim: Claim) -> tuple[str, str]:
@@ -144,42 +162,62 @@ def _decide(rule: str, est: Estimate, claim: Claim) -> tuple[str, str]:
     return "inconclusive", f"difference to {other} {ours} contains {m:g}"
 
 
-def judge(claim: Claim, er: ExperimentRuns) -> Verdict:
-    """Apply the claim's rule to the stored runs; why says which numbers decided it."""
-    nan = Estimate(math.nan, math.nan, math.nan, 0)
-    cells = [(claim.algorithm, claim.reward)] + ([claim.than] if claim.than else [])
+def judge(claim: Claim, er: ExperimentRuns, metric: str = "") -> Verdict:
+    """Apply the claim's rule to the stored runs, on its metric (or `metric`, for the second
+    measure); why says which numbers decided it."""
+    metric = metric or claim.metric
+    cells = [(claim.algorithm, claim.reward, metric)]
+    if claim.than:
+        cells.append((*claim.than, claim.than_metric or metric))
     groups = []
-    for algorithm, reward in cells:
+    for algorithm, reward, m in cells:
         runs = er.find_cell(algorithm, reward)
         if not runs:
-            return Verdict(claim, nan, "inconclusive", f"the experiment has no {algorithm} ({reward}) runs under profile {er.profile}")
-        vals = complete_values(runs, claim.metric)
+            return Verdict(claim, NAN, "inconclusive", f"the experiment has no {algorithm} ({reward}) runs under profile {er.profile}")
+        vals = complete_values(runs, m)
         if len(vals) < claim.min_seeds:
-            why = f"{algorithm} ({reward}) has {len(vals)} complete run(s) with {claim.metric} of {len(runs)}; needs {claim.min_seeds}"
-            return Verdict(claim, mean_ci(vals), "inconclusive", why)
+            why = f"{algorithm} ({reward}) has {len(vals)} complete run(s) with {m} of {len(runs)}; needs {claim.min_seeds}"
+            return Verdict(claim, mean_ci(vals, metric_bounds(m)), "inconclusive", why)
         groups.append((runs, vals))
-    est = difference_ci(groups[0][1], groups[1][1]) if claim.than else mean_ci(groups[0][1])
+    if claim.than:
+        bounds = metric_bounds(metric) if metric_bounds(cells[1][2]) == metric_bounds(metric) else None
+        est, poi = difference_ci(groups[0][1], groups[1][1], claim.margin, bounds), improvement(groups[0][1], groups[1][1])
+    else:
+        est, poi = mean_ci(groups[0][1], metric_bounds(metric)), NAN
     verdict, why = _decide(claim.rule, est, claim)
-    unit, budget = groups[0][0][0].budget
-    short = [f"{r[0].cell[0]} ran {ran} {r[0].budget[0]}" for r, _ in groups if (ran := r[0].budget[1]) is not None and ran < claim.budget]
+    if claim.than:
+        why += f"; permutation p = {est.p:.3g}" + (" (the smallest possible at these seeds)" if est.p <= est.p_min + 1e-12 else "")
+    also = judge(claim, er, claim.also) if claim.also and metric == claim.metric else None
+    unit, _ = groups[0][0][0].budget
     if unit != claim.budget_unit:
-        return Verdict(claim, est, "inconclusive", f"runs are budgeted in {unit}, the claim in {claim.budget_unit}; {why}")
+        return Verdict(claim, est, "inconclusive", f"runs are budgeted in {unit}, the claim in {claim.budget_unit}; {why}", poi, also)
+    # Budgets compare in the claim's unit only: a compared cell counted otherwise (a reference
+    # policy's episodes against a learner's steps) does not make the claim short of budget.
+    short = []
+    for runs, _ in groups:
+        ran_unit, ran = runs[0].budget
+        line = f"{runs[0].cell[0]} ran {ran} {ran_unit}"
+        if ran_unit == claim.budget_unit and ran is not None and ran < claim.budget and line not in short:
+            short.append(line)
     if short and not (claim.early and verdict == "reproduced"):
         why = f"{'; '.join(short)}, the claim is about {claim.budget} {claim.budget_unit}; {why}"
-        return Verdict(claim, est, "inconclusive at this budget", why)
-    return Verdict(claim, est, verdict, why)
+        return Verdict(claim, est, "inconclusive at this budget", why, poi, also)
+    return Verdict(claim, est, verdict, why, poi, also)
 
 
 def claim_rows(verdicts: list[Verdict]) -> list[dict[str, Any]]:
     """One row per verdict, with CLAIM_COLUMNS."""
     rows = []
     for v in verdicts:
-        c = v.claim
+        c, also = v.claim, v.also
         rows.append(
             {
-                "claim": c.id, "section": c.section, "figure": c.figure, "text": c.text, "metric": c.metric,
+                "claim": c.id, "section": c.section, "figure": c.figure, "text": c.text, "plotted": c.plotted, "metric": c.metric,
                 "budget": f"{c.budget} {c.budget_unit}", "rule": c.rule, "thesis": c.thesis, "ours": v.ours.mean,
-                "ci_low": v.ours.low, "ci_high": v.ours.high, "n_seeds": v.ours.n, "verdict": v.verdict, "why": v.why,
+                "ci_low": v.ours.low, "ci_high": v.ours.high, "method": v.ours.method, "n_seeds": v.ours.n, "p_value": v.ours.p,
+                "p_min": v.ours.p_min, "poi": v.poi.mean, "verdict": v.verdict, "caveat": v.caveat, "why": v.why,
+                "also": c.also, "also_ours": also.ours.mean if also else None, "also_low": also.ours.low if also else None,
+                "also_high": also.ours.high if also else None, "also_verdict": also.verdict if also else None,
             }
         )  # fmt: skip
     return rows

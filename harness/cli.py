@@ -121,7 +121,7 @@ def build_parser() -> Parser:
     p.add_argument("candidate", help="the results folder compared")
     p.add_argument("experiment", nargs="?", help="only this experiment's grid, judged with its [tolerances]")
     p.add_argument("--strict", action="store_true", help="a run on one side only also counts as moved")
-    p.add_argument("--out", help="folder for the CSV/Markdown tables (default: CANDIDATE/tables/compare)")
+    p.add_argument("--out", help="folder for the CSV/Markdown tables (default: none written; both stores are only read)")
 
     p = sub.add_parser("view", help="open a run's recording, or an experiment's runs side by side, in the Rerun viewer")
     p.add_argument("target", metavar="RUN_ID|EXPERIMENT")
@@ -162,6 +162,14 @@ def cmd_list(args: argparse.Namespace) -> int:
     for name, profiles in data["experiments"].items():
         print(f"  {name:<22} profiles: {', '.join(profiles)}")
     return 0
+
+
+def print_budget_notes(specs: list[RunSpec], store: Store) -> None:
+    """A note on stderr for each budget far beyond the thesis's, with the time the store's runs predict."""
+    from harness.estimate import budget_notes
+
+    for line in budget_notes(specs, store.root):
+        print(line, file=sys.stderr)
 
 
 def show(outcome: runner.Outcome, store: Store) -> None:
@@ -213,6 +221,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_device(args.device)
     store = Store(args.results)
     store.check_writable()
+    print_budget_notes([resolved], store)
     with store.lock(f"rrlbench run {args.algorithm}"):
         outcome = runner.execute(resolved, str(store.root), args.device, record)
     show(outcome, store)
@@ -235,6 +244,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     store = Store(args.results)
     tables = store.table_dir(exp.name)
     store.check_writable()
+    print_budget_notes(specs, store)
     if args.no_run:
         outcomes = runner.stored(specs, str(store.root))
     else:
@@ -266,7 +276,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def show_report(name: str, verdicts: list[Any], store: Store) -> None:
     for v in verdicts:
-        print(f"  {v.claim.id:<36} {v.verdict:<28} {v.why}")
+        verdict = v.verdict + (f" ({v.caveat})" if v.caveat else "")
+        also = f" [{v.claim.also}: {v.also.verdict}]" if v.also else ""
+        print(f"  {v.claim.id:<36} {verdict:<36} {v.why}{also}")
     print(f"report: {store.root / 'REPORT.md'} (tables in {store.table_dir(name)}, figures in {store.root / 'figures' / name})")
 
 
@@ -292,17 +304,16 @@ def cmd_compare(args: argparse.Namespace) -> int:
             f"note: baseline and candidate are the same results folder ({args.baseline}): every run is compared with itself",
             file=sys.stderr,
         )
-    out = Path(args.out) if args.out else Path(args.candidate) / "tables" / "compare"
-    if out.exists() and not out.is_dir():
+    out = Path(args.out) if args.out else None  # a comparison reads both stores and writes into neither
+    if out is not None and out.exists() and not out.is_dir():
         raise InputError(f"--out {out} is a file; give a folder for the tables")
     result = compare.compare(Path(args.baseline), Path(args.candidate), exp)
-    paths = compare.write_tables(result, out, exp.name if exp else "all")
+    paths = compare.write_tables(result, out, exp.name if exp else "all") if out is not None else []
     print(compare.terminal_table(result.rows))
     tally = ", ".join(f"{n} {v}" for v, n in sorted(result.tally().items()))
     moved = result.moved(args.strict)
-    print(
-        f"{result.pairs} runs compared ({tally}): {'MOVED' if moved else 'nothing moved beyond tolerance'}; tables: {paths[0]}, {paths[1]}"
-    )
+    where = f"tables: {paths[0]}, {paths[1]}" if paths else "no tables written (--out DIR writes them)"
+    print(f"{result.pairs} runs compared ({tally}): {'MOVED' if moved else 'nothing moved beyond tolerance'}; {where}")
     return 1 if moved else 0
 
 

@@ -20,7 +20,7 @@ import pandas as pd
 from harness.atomic import atomic_write_text
 from harness.envs import FAMILIES
 from harness.errors import InputError
-from harness.results import Run, stored_runs
+from harness.results import Run, metric_bounds, stored_runs
 from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
 from harness.stats import mean_ci
 from harness.store import CHECKSUMS
@@ -133,7 +133,7 @@ def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> l
             rows.append(row)
             continue
         diff = float(c) - float(b)
-        est = mean_ci([float(r.summary[m]) for r in base_cell if _numeric(r.summary.get(m))])
+        est = mean_ci([float(r.summary[m]) for r in base_cell if _numeric(r.summary.get(m))], metric_bounds(m))
         outside = "" if math.isnan(est.low) else ("yes" if not est.low <= float(c) <= est.high else "no")
         limit = 0.0 if exact else tol.tolerance(m)
         if diff == 0:

@@ -1,7 +1,8 @@
-"""Learning-curve figures of an experiment: mean over seeds with a 95% bootstrap band, one PNG per experiment.
+"""An experiment's figures: learning curves (mean over seeds with a 95% Student-t band) and a
+performance profile (the fraction of runs scoring above each threshold, with a Clopper-Pearson band).
 
-Curves come from each complete run's metrics.csv; matplotlib (Agg backend) is imported only when a
-figure is drawn.
+Curves come from each complete run's metrics.csv, profiles from summary.json; matplotlib (Agg
+backend) is imported only when a figure is drawn.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ import numpy as np
 
 from harness.atomic import atomic_write
 from harness.envs import FAMILIES
-from harness.results import ExperimentRuns, Run, complete_values
-from harness.stats import CURVE_RESAMPLES, mean_ci
+from harness.results import ExperimentRuns, Run, complete_values, metric_bounds
+from harness.stats import mean_ci, performance_profile
 
 
 @dataclass(frozen=True)
@@ -48,8 +49,8 @@ STAGE_STYLES = {"manipulate": ("dimgrey", "--"), "retract": ("black", ":")}
 
 
 def _layout(er: ExperimentRuns) -> FigureLayout:
-    if er.experiment.name in LAYOUTS:
-        return LAYOUTS[er.experiment.name]
+    if er.experiment.judged_as in LAYOUTS:
+        return LAYOUTS[er.experiment.judged_as]
     family = FAMILIES.get(er.cells[0][1])
     metric = family.metric_names[0] if family else "success_rate"
     return FigureLayout("episode", metric, "episodes", metric, "reward")
@@ -77,7 +78,7 @@ def curve(runs: list[Run], x: str, y: str) -> tuple[np.ndarray, np.ndarray, np.n
     mean, low, high = (np.full(len(grid), np.nan) for _ in range(3))
     for j in range(len(grid)):
         col = table[:, j][~np.isnan(table[:, j])]
-        est = mean_ci(col, CURVE_RESAMPLES)
+        est = mean_ci(col, metric_bounds(y))
         mean[j], low[j], high[j] = est.mean, est.low, est.high
     return grid, mean, low, high
 
@@ -114,8 +115,69 @@ def _draw(ax: Any, runs: list[Run], layout: FigureLayout, label: str, colour: st
         )
 
 
-def write_figures(er: ExperimentRuns, folder: Path) -> list[Path]:
-    """The experiment's figure (PNG, Agg backend): one panel per reward setting or per compared algorithm."""
+def write_figures(er: ExperimentRuns, folder: Path, measures: dict[tuple[str, str], str] | None = None) -> list[Path]:
+    """The experiment's learning curves and performance profile (PNG, Agg backend); `measures`: the
+    metric each (algorithm, reward) cell's claims judge it on, where that is not the family's own."""
+    paths = [_write_curves(er, folder)]
+    profile = _write_profile(er, folder, measures or {})
+    return paths + ([profile] if profile else [])
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110))  # the temporary name ends in .png: savefig writes PNG
+    finally:
+        plt.close(fig)
+    return path
+
+
+def _write_profile(er: ExperimentRuns, folder: Path, measures: dict[tuple[str, str], str]) -> Path | None:
+    """rliable's performance profile of the final figures: for each cell, the fraction of its complete
+    runs above tau, tau over the observed range; a second panel on the measures the claims judge,
+    where some cell's differs from its family's first metric."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def own(cell: tuple[str, str, str]) -> str:
+        family = FAMILIES.get(cell[1])
+        return family.metric_names[0] if family else _layout(er).y
+
+    panels = [("final figure: " + ", ".join(dict.fromkeys(own(c) for c in er.cells)), {c: own(c) for c in er.cells})]
+    judged = {c: measures.get((c[0], c[2]), own(c)) for c in er.cells}
+    if judged != panels[0][1]:
+        panels.append(("the measure each cell's claims judge (the thesis's plotted one)", judged))
+    scored = {(title, c): complete_values([r for r in er.runs if r.cell == c], m) for title, chosen in panels for c, m in chosen.items()}
+    if not any(scored.values()):
+        return None
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.4 * len(panels), 4.6), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4
+    for ax, (title, chosen) in zip(axes.flat, panels, strict=True):
+        values = [v for c in chosen for v in scored[(title, c)]]
+        lo, hi = (min(values), max(values)) if values else (0.0, 1.0)
+        taus = np.linspace(min(lo, 0.0), max(hi, 1.0) if hi <= 1.0 else hi, 201)
+        for colour, (cell, metric) in zip(colours, chosen.items(), strict=False):
+            vals = scored[(title, cell)]
+            if not vals:
+                continue
+            frac, low, high = performance_profile(vals, taus)
+            ax.step(taus, frac, where="post", color=colour, label=f"{cell[0]} ({cell[2]}), {metric} (n={len(vals)})")
+            ax.fill_between(taus, low, high, step="post", color=colour, alpha=0.06, linewidth=0)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("tau")
+        ax.set_ylabel("fraction of runs scoring above tau")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncols=2)
+    fig.suptitle(f"{er.experiment.name} ({er.profile} profile): performance profile, 95% Clopper-Pearson band", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, folder / f"{er.experiment.name}-profile.png")
+
+
+def _write_curves(er: ExperimentRuns, folder: Path) -> Path:
+    """The learning curves: one panel per reward setting or per compared algorithm."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,7 +211,7 @@ def write_figures(er: ExperimentRuns, folder: Path) -> list[Path]:
         if layout.reference:
             ref = complete_values(er.find_cell(*layout.reference), layout.y)
             if ref:
-                est = mean_ci(ref)
+                est = mean_ci(ref, metric_bounds(layout.y))
                 ax.axhline(est.mean, color="black", linestyle="--", linewidth=1, label=f"{layout.reference[0]}, final (n={est.n})")
                 if est.n >= 2:
                     ax.axhspan(est.low, est.high, color="black", alpha=0.08, linewidth=0)
@@ -159,11 +221,6 @@ def write_figures(er: ExperimentRuns, folder: Path) -> list[Path]:
         ax.legend(fontsize=7, loc="best")
     for row in axes:
         row[0].set_ylabel(layout.ylabel)
-    fig.suptitle(f"{er.experiment.name} ({er.profile} profile): mean over seeds, 95% bootstrap band", fontsize=10)
+    fig.suptitle(f"{er.experiment.name} ({er.profile} profile): mean over seeds, 95% Student-t band", fontsize=10)
     fig.tight_layout()
-    path = folder / f"{er.experiment.name}.png"
-    try:
-        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110))  # the temporary name ends in .png: savefig writes PNG
-    finally:
-        plt.close(fig)
-    return [path]
+    return _save(fig, folder / f"{er.experiment.name}.png")

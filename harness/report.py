@@ -1,15 +1,15 @@
 """Builds an experiment's report from the results store only: its tables, figure and REPORT.md section.
 
 Numbers carry where they came from: every table row names its runs, REPORT.md the profile, seeds,
-package versions and git commits found in the runs' spec.json. Intervals are 95% percentile
-bootstraps over seeds with a fixed generator seed, so the same store always gives the same report.
+package versions and git commits found in the runs' spec.json. Intervals are 95% over seeds and
+hold that coverage at 3-10 seeds (harness.stats: Student-t, Welch, trimmed-t); every table names its
+method and n, so the same store always gives the same report.
 The statistics, tables, runs, claims and figures it puts together live in harness.stats,
 harness.tables, harness.results, harness.claims and harness.figures.
 """
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -18,17 +18,21 @@ from harness.atomic import atomic_write_text
 from harness.claims import CLAIM_COLUMNS, Claim, Verdict, claim_rows, judge, load_claims
 from harness.envs import FAMILIES
 from harness.figures import write_figures
-from harness.results import ExperimentRuns, Run, complete_values, experiment_runs
+from harness.results import ExperimentRuns, Run, complete_values, experiment_runs, metric_bounds
 from harness.spec import Experiment
-from harness.stats import BOOTSTRAP_SEED, RESAMPLES, iqm, mean_ci
+from harness.stats import BOOTSTRAP_MIN_N, LOW_N, difference_ci, improvement, iqm_ci, mean_ci
 from harness.store import CHECKSUMS, Store
 from harness.tables import format_cell, to_csv, to_markdown
 
 PER_RUN_FIRST = ("run_id", "algorithm", "env", "reward", "seed", "budget_unit", "budget", "status")
 PER_RUN_LAST = ("wall_s", "error")
 AGGREGATE_COLUMNS = (
-    "algorithm", "env", "reward", "budget_unit", "budget", "metric", "n_seeds", "mean", "ci_low", "ci_high", "iqm",
-    "values", "n_failed", "n_missing", "not_complete",
+    "algorithm", "env", "reward", "budget_unit", "budget", "metric", "n_seeds", "mean", "ci_low", "ci_high", "method",
+    "iqm", "iqm_low", "iqm_high", "iqm_method", "values", "n_failed", "n_missing", "not_complete",
+)  # fmt: skip
+PAIR_COLUMNS = (
+    "env", "metric", "a", "b", "n_a", "n_b", "difference", "diff_low", "diff_high", "diff_method", "p_value", "p_min",
+    "poi", "poi_low", "poi_high",
 )  # fmt: skip
 
 
@@ -67,14 +71,39 @@ def aggregate_rows(er: ExperimentRuns) -> list[dict[str, Any]]:
             vals = complete_values(runs, metric)
             if not vals and metric not in {k for r in runs for k in r.summary}:
                 continue
-            est = mean_ci(vals)
+            est, robust = mean_ci(vals, metric_bounds(metric)), iqm_ci(vals, metric_bounds(metric))
             rows.append(
                 {
                     "algorithm": cell[0], "env": cell[1], "reward": cell[2], "budget_unit": unit, "budget": budget, "metric": metric,
-                    "n_seeds": est.n, "mean": est.mean, "ci_low": est.low, "ci_high": est.high, "iqm": iqm(vals) if vals else math.nan,
+                    "n_seeds": est.n, "mean": est.mean, "ci_low": est.low, "ci_high": est.high, "method": est.method,
+                    "iqm": robust.mean, "iqm_low": robust.low, "iqm_high": robust.high, "iqm_method": robust.method,
                     "values": " ".join(format_cell(v) for v in vals),
                     "n_failed": sum(r.status in ("failed", "damaged") for r in runs),
                     "n_missing": sum(r.status in ("missing", "unfinished") for r in runs), "not_complete": not_complete,
+                }
+            )  # fmt: skip
+    return rows
+
+
+def pair_rows(er: ExperimentRuns) -> list[dict[str, Any]]:
+    """Every pair of cells on one env, on its family's first metric: the difference of means (Welch,
+    with the exact permutation p of a above b) and the probability that a run of a beats one of b."""
+    rows = []
+    for i, ca in enumerate(er.cells):
+        for cb in er.cells[i + 1 :]:
+            family = FAMILIES.get(ca[1])
+            if cb[1] != ca[1] or family is None:
+                continue
+            metric = family.metric_names[0]
+            a, b = complete_values(_cell_runs(er, ca), metric), complete_values(_cell_runs(er, cb), metric)
+            if len(a) < 2 or len(b) < 2:
+                continue
+            d, poi = difference_ci(a, b, bounds=metric_bounds(metric)), improvement(a, b)
+            rows.append(
+                {
+                    "env": ca[1], "metric": metric, "a": f"{ca[0]} ({ca[2]})", "b": f"{cb[0]} ({cb[2]})", "n_a": len(a), "n_b": len(b),
+                    "difference": d.mean, "diff_low": d.low, "diff_high": d.high, "diff_method": d.method, "p_value": d.p,
+                    "p_min": d.p_min, "poi": poi.mean, "poi_low": poi.low, "poi_high": poi.high,
                 }
             )  # fmt: skip
     return rows
@@ -110,7 +139,23 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
         sources = sorted({f"{v.claim.id}: {v.claim.source}" for v in verdicts if v.claim.source})
         if sources:
             parts.append("Not from the thesis text: " + "; ".join(sources) + ".\n")
-        parts.append(to_markdown(claim_rows(verdicts), [c for c in CLAIM_COLUMNS if c not in ("section", "metric", "text")]))
+        rows = [r | {"verdict": r["verdict"] + (f" ({r['caveat']})" if r["caveat"] else "")} for r in claim_rows(verdicts)]
+        shown = (
+            "claim", "figure", "metric", "budget", "thesis", "ours", "ci_low", "ci_high", "method", "n_seeds", "p_value",
+            "poi", "verdict", "why", "also", "also_ours", "also_low", "also_high", "also_verdict",
+        )  # fmt: skip
+        parts.append(to_markdown(rows, [c for c in shown if any(r.get(c) not in (None, "") for r in rows)]))
+        measures: dict[str, list[str]] = {}
+        for v in verdicts:
+            measures.setdefault(f"{v.claim.plotted} (`{v.claim.metric}`)", []).append(v.claim.id)
+        parts.append("What the thesis plotted, and the measure each claim is judged on:\n")
+        parts.append("\n".join(f"- {', '.join(ids)}: {text}" for text, ids in measures.items()) + "\n")
+        parts.append(
+            f"ours: mean over seeds (or difference of means), 95% interval by `method` (t: Student-t; welch: Welch), n seeds "
+            f"(the smaller cell's, for a difference); p_value: exact one-sided permutation test of the difference (its smallest "
+            f"possible value is 1/C(n+m, n): 0.05 at 3 against 3 seeds, 0.004 at 5 against 5); poi: probability of improvement, "
+            f"U/(n m); low n: fewer than {LOW_N} seeds. `also`: the claim's second measure, judged by the same rule, beside.\n"
+        )
     parts += ["### Results over seeds\n", to_markdown(aggregate, agg_cols)]
     bad = [r for r in er.runs if r.status != "complete"]
     parts.append("### Runs not complete\n")
@@ -120,7 +165,11 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
         else "None.\n"
     )
     parts += ["### Figures\n"] + [f"![{p.stem}]({p.relative_to(root).as_posix()})\n" for p in figures]
-    parts.append(f"Tables: `tables/{exp.name}/per_run.csv`, `aggregate.csv`, `claims.csv` (and `.md`).\n")
+    parts.append(
+        f"Tables: `tables/{exp.name}/per_run.csv`, `aggregate.csv` (IQM with its trimmed-t interval), `claims.csv`, "
+        f"`pairs.csv` (every pair of cells: Welch difference, permutation p, probability of improvement, its bootstrap "
+        f"interval only from {BOOTSTRAP_MIN_N} runs a side) (and `.md`).\n"
+    )
     return "\n".join(parts)
 
 
@@ -135,11 +184,16 @@ def report_experiment(root: Path, exp: Experiment, profile: str | None = None, c
     aggregate = aggregate_rows(er)
     atomic_write_text(tables / "aggregate.csv", to_csv(aggregate, AGGREGATE_COLUMNS))
     atomic_write_text(tables / "aggregate.md", to_markdown(aggregate, AGGREGATE_COLUMNS))
+    pairs = pair_rows(er)
+    atomic_write_text(tables / "pairs.csv", to_csv(pairs, PAIR_COLUMNS))
+    atomic_write_text(tables / "pairs.md", to_markdown(pairs, PAIR_COLUMNS))
     claims = load_claims() if claims is None else claims
-    verdicts = [judge(c, er) for c in claims if c.experiment == exp.name]
+    verdicts = [judge(c, er) for c in claims if c.experiment == exp.judged_as]
     atomic_write_text(tables / "claims.csv", to_csv(claim_rows(verdicts), CLAIM_COLUMNS))
     atomic_write_text(tables / "claims.md", to_markdown(claim_rows(verdicts), CLAIM_COLUMNS))
-    figures = write_figures(er, root / "figures" / exp.name)
+    # the thesis's plotted measure of a cell, where a claim judges it on one beside a second (`also`)
+    measures = {(v.claim.algorithm, v.claim.reward): v.claim.metric for v in verdicts if v.claim.also}
+    figures = write_figures(er, root / "figures" / exp.name, measures)
     atomic_write_text(tables / "report.md", section(er, aggregate, verdicts, figures, root))
     write_report_md(root)
     return verdicts
@@ -149,9 +203,10 @@ def write_report_md(root: Path) -> Path:
     """DIR/REPORT.md: every experiment's section found under DIR/tables, in name order."""
     sections = sorted((root / "tables").glob("*/report.md"))
     head = (
-        "# rrlbench report\n\nBuilt by `rrlbench report` from the runs in this results folder only. Intervals: 95% percentile "
-        f"bootstrap over seeds ({RESAMPLES} resamples, generator seed {BOOTSTRAP_SEED}); IQM: interquartile mean. "
-        "Claims and their rules: `baselines/thesis.toml`.\n"
+        "# rrlbench report\n\nBuilt by `rrlbench report` from the runs in this results folder only. Intervals: 95% over "
+        "seeds, made to hold that coverage at few seeds: Student-t for a mean, Welch for a difference of means (with an exact "
+        "permutation p-value), trimmed-t (Tukey-McLaughlin) for the IQM (interquartile mean); a percentile bootstrap only "
+        f"from {BOOTSTRAP_MIN_N} runs a side. Claims and their rules: `baselines/thesis.toml`.\n"
     )
     text = head + "\n" + "\n".join(s.read_text(encoding="utf-8") for s in sections)
     atomic_write_text(root / "REPORT.md", text)

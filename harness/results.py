@@ -73,6 +73,15 @@ def stored_runs(root: Path) -> list[Run]:
     return runs
 
 
+RATES = ("success_rate", "flag_rate", "progress_mean", "progress_max")  # fractions in [0, 1], beside any "<stage>_success"
+
+
+def metric_bounds(metric: str) -> tuple[float, float] | None:
+    """[0, 1] for a rate or fraction (success rates, stage successes, progress through a level): the
+    range its intervals are cut to; None for counts and returns."""
+    return (0.0, 1.0) if metric in RATES or metric.endswith("_success") else None
+
+
 def complete_values(runs: list[Run], metric: str) -> list[float]:
     """The metric's summary figure of each complete run that has a numeric one, in run order."""
     return [float(r.summary[metric]) for r in runs if r.status == "complete" and isinstance(r.summary.get(metric), (int, float))]

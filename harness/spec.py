@@ -182,6 +182,12 @@ class Experiment:
     profiles: dict[str, Profile]
     source: str
     tolerances: Tolerances = field(default_factory=Tolerances)
+    claims: str = ""  # judge it on this experiment's claims in baselines/thesis.toml (default: its own name's)
+
+    @property
+    def judged_as(self) -> str:
+        """The experiment name its claims and figure layout are looked up by."""
+        return self.claims or self.name
 
     def cells(self) -> list[tuple[str, str, str]]:
         """(algorithm, env, reward) of every grid cell, in file order."""
@@ -278,7 +284,7 @@ def parse_experiment(text: str, source: str) -> Experiment:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"experiment file {source} is not valid TOML ({exc})") from None
     where = f"experiment file {source}"
-    allowed = {"name", "description", "grid", "seeds", "default_profile", "profiles", "tolerances"}
+    allowed = {"name", "description", "grid", "seeds", "default_profile", "profiles", "tolerances", "claims"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise InputError(f"unknown key {unknown[0]!r} in {where}; allowed: {', '.join(sorted(allowed))}")
@@ -318,7 +324,10 @@ def parse_experiment(text: str, source: str) -> Experiment:
         raise InputError(f"default_profile {default!r} of {where} is not one of its profiles")
     seeds = positive(f"seeds in {where}", data.get("seeds", 1))
     tolerances = _tolerances(data.get("tolerances", {}), where)
-    return Experiment(str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source, tolerances)
+    claims = str(data.get("claims", ""))
+    return Experiment(
+        str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source, tolerances, claims
+    )
 
 
 def load_experiment(name_or_path: str) -> Experiment:
@@ -331,7 +340,14 @@ def load_experiment(name_or_path: str) -> Experiment:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:
             raise InputError(f"experiment file {name_or_path} cannot be read ({exc})") from None
-        return parse_experiment(text, str(path))
+        exp = parse_experiment(text, str(path))
+        same_name = EXPERIMENTS / f"{exp.name}.toml"
+        if same_name.is_file() and same_name.read_text() != text:
+            raise InputError(
+                f"experiment file {name_or_path} is named {exp.name!r} like a built-in experiment (its tables would replace the "
+                f"built-in's); give it a name of its own (claims = {exp.name!r} judges it on the built-in's claims)"
+            )
+        return exp
     builtin = EXPERIMENTS / f"{name_or_path}.toml"
     if not builtin.is_file():
         raise InputError(f"unknown experiment {name_or_path!r}; known experiments: {', '.join(builtin_experiments())}")

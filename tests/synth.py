@@ -81,7 +81,7 @@ def mario_rows(progress: list[float], every: int) -> list[dict[str, Any]]:
 # Fig. 11 against the contract main's fig11 will write: final progress per seed of each cell.
 FIG11 = {
     ("a3c", "dense"): [0.5, 0.6, 0.7],
-    ("a3c", "sparse"): [0.2, 0.22, 0.24],
+    ("a3c", "sparse"): [0.2, 0.21, 0.22],
     ("a3c-icm", "dense"): [0.6, 0.7, 0.8],
     ("a3c-icm", "sparse"): [0.4, 0.5, 0.6],
     ("a3c-icm", "none"): [0.45, 0.5, 0.55],

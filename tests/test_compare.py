@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from synth import FIG11, SYNTHETIC_FIG11, fig11_store
 
-from conftest import cli
+from conftest import cli, tree_digest
 from harness.errors import InputError
 from harness.spec import load_experiment, parse_experiment
 
@@ -21,7 +21,7 @@ REPO = Path(__file__).parent.parent
 CANDIDATE = {
     **FIG11,
     ("a3c", "dense"): [0.53, 0.6, 0.7, 0.65],  # s0 +0.03: within the 0.05 tolerance; s3 only in the candidate
-    ("a3c", "sparse"): [0.2, 0.42, 0.24],  # s1 +0.2: moved
+    ("a3c", "sparse"): [0.2, 0.41, 0.22],  # s1 +0.2: moved
     ("random", "none"): [0.2, 0.21, 0.23],  # s2 differs: random is exact, so changed
     ("a3c-icm", "none"): [0.45, 0.5, None],  # s2 only in the baseline
 }
@@ -43,7 +43,7 @@ def test_known_differences_give_exactly_the_expected_verdicts(stores, tmp_path):
     done = cli("compare", str(base), str(cand), str(SYNTHETIC_FIG11), "--out", str(tmp_path))
     assert done.returncode == 1, done.stderr
     assert "MOVED" in done.stdout.splitlines()[-1]
-    rows = rows_of(tmp_path / "fig11.csv")
+    rows = rows_of(tmp_path / "synthetic-fig11.csv")
     verdicts = {(r["algorithm"], r["reward"], r["seed"], r["metric"]): r["verdict"] for r in rows if r["verdict"] != "same"}
     assert verdicts == {
         ("a3c", "dense", "0", "progress_mean"): "within tolerance",
@@ -58,8 +58,9 @@ def test_known_differences_give_exactly_the_expected_verdicts(stores, tmp_path):
     }
     by = {(r["algorithm"], r["reward"], r["seed"], r["metric"]): r for r in rows}
     moved = by[("a3c", "sparse", "1", "progress_mean")]
-    assert (moved["baseline"], moved["candidate"], moved["difference"], moved["tolerance"]) == ("0.22", "0.42", "0.2", "0.05")
-    assert (moved["baseline_ci_low"], moved["baseline_ci_high"], moved["outside_interval"]) == ("0.2", "0.24", "yes")
+    assert (moved["baseline"], moved["candidate"], moved["difference"], moved["tolerance"]) == ("0.21", "0.41", "0.2", "0.05")
+    # the baseline cell's Student-t interval, 0.21 +- 4.303 x 0.01 / sqrt(3)
+    assert (moved["baseline_ci_low"], moved["baseline_ci_high"], moved["outside_interval"]) == ("0.1852", "0.2348", "yes")
     assert by[("a3c", "dense", "0", "progress_mean")]["outside_interval"] == "no"
     ident = {(r["algorithm"], r["seed"]): r["bit_identical"] for r in rows if r["metric"] == "all figures and metrics.csv"}
     assert ident[("random", "0")] == "yes" and ident[("random", "2")] == "no"
@@ -68,7 +69,7 @@ def test_known_differences_give_exactly_the_expected_verdicts(stores, tmp_path):
         "algorithm", "env", "reward", "seed", "budget_unit", "budget", "metric", "baseline", "candidate", "difference", "tolerance",
         "baseline_ci_low", "baseline_ci_high", "outside_interval", "same_spec", "bit_identical", "verdict", "note",
     ]  # fmt: skip
-    assert (tmp_path / "fig11.md").read_text().startswith("| algorithm | env |")
+    assert (tmp_path / "synthetic-fig11.md").read_text().startswith("| algorithm | env |")
 
 
 def test_within_tolerance_and_one_sided_runs_exit_0_unless_strict(stores, tmp_path):
@@ -170,8 +171,16 @@ def test_exact_runs_from_another_cpu_are_judged_with_the_other_cpu_tolerance(sto
         doc["provenance"]["cpu"] = "Some Other CPU (AVX2)"
         spec_file.write_text(json.dumps(doc))
     cli("compare", str(base), str(cand), str(SYNTHETIC_FIG11), "--out", str(tmp_path))
-    rows = {(r["algorithm"], r["seed"], r["metric"]): r for r in rows_of(tmp_path / "fig11.csv") if r["algorithm"] == "random"}
+    rows = {(r["algorithm"], r["seed"], r["metric"]): r for r in rows_of(tmp_path / "synthetic-fig11.csv") if r["algorithm"] == "random"}
     moved = rows[("random", "2", "progress_mean")]
     assert moved["verdict"] == "within tolerance" and moved["tolerance"] == "0.05" and moved["bit_identical"] == ""
     assert "another CPU" in moved["note"] and ("random", "2", "all figures and metrics.csv") not in rows
     assert rows[("random", "0", "progress_mean")]["verdict"] == "same"
+
+
+def test_compare_writes_into_neither_store_without_out(stores):
+    base, cand = stores
+    before = (tree_digest(base), tree_digest(cand))
+    done = cli("compare", str(base), str(cand), str(SYNTHETIC_FIG11))
+    assert done.returncode == 1 and "no tables written (--out DIR writes them)" in done.stdout
+    assert (tree_digest(base), tree_digest(cand)) == before

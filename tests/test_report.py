@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
+from scipy import stats as sp
 from synth import SYNTHETIC_FIG11, fetch_rows, fig11_store, write_run
 
 from conftest import cli, tree_digest
@@ -14,17 +15,17 @@ from harness import registry
 from harness.claims import CLAIM_COLUMNS, Claim, judge, load_claims, parse_claims
 from harness.errors import InputError
 from harness.figures import LAYOUTS
-from harness.report import AGGREGATE_COLUMNS, PER_RUN_FIRST, PER_RUN_LAST
+from harness.report import AGGREGATE_COLUMNS, PAIR_COLUMNS, PER_RUN_FIRST, PER_RUN_LAST
 from harness.resolve import resolve
 from harness.results import experiment_runs
 from harness.spec import load_experiment
 from harness.stats import difference_ci, iqm, mean_ci
 
 STAGES = ["approach", "approach", "manipulate", "retract", "retract"]
-# success per seed of each fig12 cell (smoke profile); the percentile bootstrap of 3 values puts
-# 1/27 > 2.5% of the resamples on each extreme, so a 3-seed interval is exactly [min, max].
+# success per seed of each fig12 cell (smoke profile); at 3 seeds the Student-t interval is
+# mean +- 4.303 sd / sqrt(3), cut to [0, 1]: bc-e2e's [0.55, 0.65], bc-sequential-freeze's [0, 1].
 FIG12 = {
-    "bc-e2e": [0.5, 0.6, 0.7],
+    "bc-e2e": [0.58, 0.6, 0.62],
     "bc-sequential": [0.0, 0.0, 0.0],
     "bc-sequential-freeze": [0.2, 0.5, 0.8],
     "bc-separate": [0.1, 0.2, None],  # seed 2 failed
@@ -52,14 +53,16 @@ def read(path: Path) -> list[dict[str, str]]:
 
 def test_interval_of_known_values_and_the_same_every_time():
     est = mean_ci([0.2, 0.5, 0.8])
-    assert (est.mean, est.low, est.high, est.n) == pytest.approx((0.5, 0.2, 0.8, 3), abs=1e-12)
-    two = mean_ci([0.0, 1.0])  # resample means 0, .5, 1 with 1/4, 1/2, 1/4
-    assert (two.low, two.high) == (0.0, 1.0)
+    low, high = sp.t.interval(0.95, 2, loc=0.5, scale=sp.sem([0.2, 0.5, 0.8]))
+    assert (est.mean, est.low, est.high, est.n, est.method) == pytest.approx((0.5, low, high, 3, "t"), abs=1e-12)
+    cut = mean_ci([0.2, 0.5, 0.8], bounds=(0.0, 1.0))  # cut to a rate's range
+    assert (cut.low, cut.high) == (0.0, 1.0)
     assert mean_ci([0.3, 0.4, 0.9, 0.1]) == mean_ci([0.3, 0.4, 0.9, 0.1])
     one = mean_ci([0.4])
     assert one.mean == 0.4 and math.isnan(one.low) and math.isnan(one.high)
-    diff = difference_ci([1.0, 1.0, 1.0], [0.2, 0.5, 0.8])
-    assert (diff.mean, diff.low, diff.high) == pytest.approx((0.5, 0.2, 0.8), abs=1e-12)
+    diff = difference_ci([1.0, 1.0, 1.0], [0.2, 0.5, 0.8])  # Welch: all the spread is b's, 2 degrees of freedom
+    assert (diff.mean, diff.low, diff.high) == pytest.approx((0.5, 0.5 - (high - 0.5), 0.5 + (high - 0.5)), abs=1e-12)
+    assert (diff.p, diff.p_min) == pytest.approx((0.05, 0.05))
     assert iqm([1, 2, 3, 4, 100]) == 3.0
 
 
@@ -71,14 +74,21 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     agg = {(r["algorithm"], r["metric"]): r for r in read(tables / "aggregate.csv")}
     assert list(read(tables / "aggregate.csv")[0]) == list(AGGREGATE_COLUMNS)
     row = agg[("bc-sequential-freeze", "success_rate")]
-    assert (row["n_seeds"], row["mean"], row["ci_low"], row["ci_high"], row["iqm"], row["values"]) == (
+    assert (row["n_seeds"], row["mean"], row["ci_low"], row["ci_high"], row["method"], row["iqm"], row["values"]) == (
         "3",
         "0.5",
-        "0.2",
-        "0.8",
+        "0",  # -0.245, cut to the rate's range
+        "1",
+        "t",
         "0.5",
         "0.2 0.5 0.8",
     )
+    e2e = agg[("bc-e2e", "success_rate")]
+    assert (e2e["ci_low"], e2e["ci_high"], e2e["iqm_method"]) == ("0.5503", "0.6497", "trimmed-t")
+    pairs = {(r["a"], r["b"]): r for r in read(tables / "pairs.csv")}
+    pair = pairs[("bc-e2e (sparse)", "bc-sequential (sparse)")]  # 0.58, 0.6, 0.62 against 0, 0, 0
+    assert (pair["difference"], pair["diff_method"], pair["p_value"], pair["p_min"], pair["poi"]) == ("0.6", "welch", "0.05", "0.05", "1")
+    assert pair["poi_low"] == ""  # 3 runs a side: no bootstrap interval
     sep = agg[("bc-separate", "success_rate")]
     assert (sep["n_seeds"], sep["mean"], sep["n_failed"], sep["n_missing"]) == ("2", "0.15", "1", "0")
     assert "s2 failed (RuntimeError: boom)" in sep["not_complete"]
@@ -116,6 +126,7 @@ text = "test"
 algorithm = "{algorithm}"
 reward = "sparse"
 metric = "success_rate"
+plotted = "test"
 budget = {{ episodes = {budget} }}
 rule = "{rule}"
 thesis = 0.6
@@ -174,11 +185,11 @@ def test_fig11_report_against_random(tmp_path):
     root = fig11_store(tmp_path / "res")
     done = cli("report", str(SYNTHETIC_FIG11), "--results", str(root))
     assert done.returncode == 0, done.stderr
-    claims = {r["claim"]: r for r in read(root / "tables" / "fig11" / "claims.csv")}
+    claims = {r["claim"]: r for r in read(root / "tables" / "synthetic-fig11" / "claims.csv")}
     expected = {
         "fig11-a3c-dense-learns": "reproduced",
         "fig11-a3c-degrades": "reproduced",
-        "fig11-a3c-sparse-fails": "reproduced",  # [0, 0.04] against random, margin 0.05
+        "fig11-a3c-sparse-fails": "reproduced",  # Welch [-0.023, 0.023] against random, margin 0.05
         "fig11-icm-dense-learns": "reproduced",
         "fig11-icm-sparse-learns": "reproduced",
         "fig11-icm-beats-a3c-sparse": "reproduced",
@@ -186,12 +197,12 @@ def test_fig11_report_against_random(tmp_path):
         "fig11-curiosity-beats-random": "reproduced",
     }
     assert {k: v["verdict"] for k, v in claims.items()} == expected
-    agg = {(r["algorithm"], r["reward"], r["metric"]): r for r in read(root / "tables" / "fig11" / "aggregate.csv")}
+    agg = {(r["algorithm"], r["reward"], r["metric"]): r for r in read(root / "tables" / "synthetic-fig11" / "aggregate.csv")}
     assert agg[("random", "none", "progress_mean")]["mean"] == "0.21"
     assert agg[("a3c", "dense", "progress_mean")]["budget_unit"] == "steps"
     text = (root / "REPORT.md").read_text()
     assert "matched to the experiment by run id" in text and "10000000 steps" in text
-    assert (root / "figures" / "fig11" / "fig11.png").is_file()
+    assert (root / "figures" / "synthetic-fig11" / "synthetic-fig11.png").is_file()
 
 
 def test_report_md_keeps_every_experiment(tmp_path):
@@ -200,7 +211,7 @@ def test_report_md_keeps_every_experiment(tmp_path):
     assert cli("report", str(SYNTHETIC_FIG11), "--results", str(root)).returncode == 0
     assert cli("report", "fig12", "--results", str(root)).returncode == 0
     text = (root / "REPORT.md").read_text()
-    assert "## fig11" in text and "## fig12" in text
+    assert "## synthetic-fig11" in text and "## fig12" in text
 
 
 @pytest.mark.parametrize("what", ["no runs folder", "empty", "other experiment"])
@@ -220,19 +231,20 @@ def test_nothing_to_report_is_one_sentence(tmp_path, what):
     assert tree_digest(root) == before
 
 
-def test_readme_documents_the_table_columns():
-    readme = (Path(__file__).parent.parent / "README.md").read_text()
+def test_docs_document_the_table_columns():
+    readme = (Path(__file__).parent.parent / "docs" / "reports.md").read_text()
     for name, columns in (
         ("aggregate.csv", AGGREGATE_COLUMNS),
         ("claims.csv", CLAIM_COLUMNS),
         ("per_run.csv", PER_RUN_FIRST + ("...",) + PER_RUN_LAST),
+        ("pairs.csv", PAIR_COLUMNS),
     ):
         assert f"`{name}`: `{', '.join(columns)}`" in readme
 
 
 # success per seed of each cortex cell (smoke profile: 4 episodes, far below the claims' 9000)
 CORTEX = {
-    ("temporal-cortex", "dense"): [0.9, 0.95, 1.0],
+    ("temporal-cortex", "dense"): [0.97, 0.98, 0.99],
     ("temporal-cortex", "sparse"): [0.5, 0.6, 0.7],
     ("bc-e2e", "sparse"): [0.0, 0.05, 0.1],
 }
@@ -249,8 +261,8 @@ def test_cortex_report_judges_the_public_code_claims_and_draws_both_rewards(tmp_
     assert done.returncode == 0, done.stderr
     claims = {r["claim"]: r for r in read(root / "tables" / "cortex" / "claims.csv")}
     assert {k: v["verdict"] for k, v in claims.items()} == {
-        "cortex-dense-98": "reproduced",  # [0.9, 1] >= 0.88, and early counts
-        "cortex-sparse-90": "inconclusive at this budget",  # [0.5, 0.7] < 0.8 after 4 of 9000 episodes
+        "cortex-dense-98": "reproduced",  # t [0.955, 1] >= 0.88, and early counts
+        "cortex-sparse-90": "inconclusive at this budget",  # t [0.35, 0.85] holds 0.8 after 4 of 9000 episodes
         "cortex-e2e-25": "inconclusive at this budget",  # e2e's 4 smoke episodes, not the claim's 20000
     }
     agg = {(r["algorithm"], r["reward"], r["metric"]): r for r in read(root / "tables" / "cortex" / "aggregate.csv")}

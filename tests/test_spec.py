@@ -194,3 +194,21 @@ def test_plugins_whose_needs_form_a_cycle_are_one_sentence():
     reg = _chain({"x": "y", "y": "x"})
     with pytest.raises(InputError, match="form a cycle"):
         dependencies([resolve(RunSpec("x", "fetch-pick-place", "sparse"), reg)[0]], reg)
+
+
+def test_an_experiment_file_may_not_take_a_builtin_name(tmp_path):
+    """Its tables would replace the built-in's in the store; the same file as the built-in is fine."""
+    from harness.spec import EXPERIMENTS
+
+    text = (EXPERIMENTS / "references.toml").read_text()
+    same = tmp_path / "same.toml"
+    same.write_text(text)
+    assert load_experiment(str(same)).name == "references"
+    other = tmp_path / "mine.toml"
+    other.write_text(text.replace("seeds = 3", "seeds = 2", 1))
+    with pytest.raises(InputError, match="named 'references' like a built-in experiment"):
+        load_experiment(str(other))
+    own = tmp_path / "own.toml"
+    own.write_text(text.replace('name = "references"', 'name = "my-references"\nclaims = "references"', 1))
+    exp = load_experiment(str(own))
+    assert (exp.name, exp.judged_as) == ("my-references", "references")

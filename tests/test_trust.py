@@ -223,3 +223,20 @@ def test_the_plugins_config_keys_that_name_files_are_declared_inputs():
 
     for config, key in ((BCConfig, "init_from"), (ReactiveConfig, "init_from"), (CortexConfig, "behaviours")):
         assert {f.name for f in dataclasses.fields(config) if f.metadata.get(INPUT_FILE)} == {key}
+
+
+def test_a_budget_far_beyond_the_thesis_gets_a_note_with_the_time_stored_runs_predict(tmp_path):
+    from synth import fetch_rows, write_run
+
+    from harness.estimate import budget_notes
+
+    reg = registry.load()
+    spec, _ = resolve(RunSpec("bc-e2e", "fetch-pick-place", "sparse", 0, episodes=8, eval_every=4, eval_episodes=2), reg)
+    root = tmp_path / "res"
+    write_run(root, spec, fetch_rows([0.0, 0.1]), {"success_rate": 0.1, "wall_s": 4.0})  # 0.5 s an episode
+    huge, _ = resolve(RunSpec("bc-e2e", "fetch-pick-place", "sparse", 0, episodes=400_000), reg)
+    (note,) = budget_notes([huge], root)
+    assert "400,000 episodes is 20x the thesis's 20,000" in note and "about 2.3 days a run" in note  # 400000 x 0.5 s
+    assert "holds no complete bc-e2e run" in budget_notes([huge], tmp_path / "empty")[0]
+    thesis, _ = resolve(RunSpec("bc-e2e", "fetch-pick-place", "sparse", 0, episodes=20_000), reg)
+    assert budget_notes([thesis], root) == []  # the thesis's own budget: no note

@@ -27,6 +27,7 @@ class EnvFamily:
     description: str
     metrics: tuple[Metric, ...]  # headline figures every summary.json carries; the first is the learning curve's
     counter: str  # how training progress is counted beside them: "episodes" or "env_steps"
+    thesis_budget: tuple[str, int] | None = None  # the thesis's largest run budget here, ("episodes" | "steps", amount)
 
     @property
     def metric_names(self) -> tuple[str, ...]:
@@ -47,6 +48,7 @@ FAMILIES: dict[str, EnvFamily] = {
             "Gymnasium-Robotics FetchPickAndPlace-v4 (sparse) / FetchPickAndPlaceDense-v4 (dense), 50 steps",
             (Metric("success_rate", "fraction of evaluation episodes with the block at the goal at their end"),),
             "episodes",
+            ("episodes", 20_000),  # e2e BC, Fig. 12
         ),
         EnvFamily(
             "mario-1-1",
@@ -58,6 +60,7 @@ FAMILIES: dict[str, EnvFamily] = {
                 Metric("flag_rate", "fraction of evaluation episodes that reached the flag"),
             ),
             "env_steps",
+            ("steps", 10_000_000),  # A3C / ICM, Fig. 11 (docs/design.md, "Mario protocol")
         ),
     )
 }

@@ -1,0 +1,105 @@
+"""harness.claims on hand-made runs: the thesis's measure and the second one beside it, a compared
+cell's own measure, the permutation p, `low n`, and budgets held in the claim's unit only."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from harness.claims import Claim, judge, load_claims, parse_claims
+from harness.errors import InputError
+from harness.results import ExperimentRuns, Run
+from harness.spec import load_experiment
+
+
+def run(algorithm: str, reward: str, seed: int, summary: dict, budget: tuple[str, int] = ("episodes", 7500)) -> Run:
+    spec = {"algorithm": algorithm, "env": "fetch-pick-place", "reward": reward, "seed": seed, budget[0]: budget[1]}
+    return Run(f"{algorithm}_{reward}_s{seed}", spec, "complete", summary)
+
+
+def store(runs: list[Run]) -> ExperimentRuns:
+    cells = list(dict.fromkeys(r.cell for r in runs))
+    return ExperimentRuns(load_experiment("fig12"), "thesis", runs, "run id", cells)
+
+
+def claim(extra: str, metric: str = "retract_success", algorithm: str = "bc-separate", rule: str = "at_least") -> Claim:
+    text = f"""
+[[claims]]
+id = "t"
+experiment = "fig12"
+section = "4.1"
+figure = "Fig. 12"
+text = "test"
+algorithm = "{algorithm}"
+reward = "sparse"
+metric = "{metric}"
+plotted = "the stage evaluations"
+budget = {{ episodes = 7500 }}
+rule = "{rule}"
+thesis = 0.6
+{extra}
+"""
+    (c,) = parse_claims(text, "test")
+    return c
+
+
+# bc-separate: every stage reaches 100% with the other phases scripted, the combined controller fails
+SEPARATE = [run("bc-separate", "sparse", s, {"retract_success": 1.0, "success_rate": v}) for s, v in enumerate([0.0, 0.01, 0.02])]
+E2E = [run("bc-e2e", "sparse", s, {"success_rate": v}, ("episodes", 20000)) for s, v in enumerate([0.58, 0.6, 0.62])]
+
+
+def test_the_verdict_follows_the_plotted_measure_with_the_second_beside():
+    v = judge(claim('threshold = 0.6\nalso = "success_rate"'), store(SEPARATE))
+    assert (v.verdict, v.ours.mean, v.ours.method, v.ours.n) == ("reproduced", 1.0, "t", 3)
+    assert v.also is not None and v.also.verdict == "not reproduced" and v.also.ours.mean == pytest.approx(0.01)
+    assert v.caveat == "low n"  # 3 seeds
+
+
+def test_a_compared_cell_is_judged_on_its_own_measure_with_the_permutation_p():
+    c = claim('than = { algorithm = "bc-e2e", reward = "sparse", metric = "success_rate" }\nmargin = 0.2', rule="greater")
+    v = judge(c, store(SEPARATE + E2E))
+    assert v.verdict == "reproduced" and v.ours.mean == pytest.approx(0.4) and v.ours.method == "welch"
+    assert (v.ours.p, v.ours.p_min) == (pytest.approx(0.05), pytest.approx(0.05))
+    assert "permutation p = 0.05 (the smallest possible at these seeds)" in v.why
+    assert v.poi.mean == 1.0  # every separate run beats every e2e run
+    without = judge(claim('than = { algorithm = "bc-e2e", reward = "sparse" }\nmargin = 0.2', rule="greater"), store(SEPARATE + E2E))
+    assert without.verdict == "inconclusive" and "0 complete run(s) with retract_success" in without.why  # e2e has no stages
+
+
+def test_five_seeds_carry_no_low_n():
+    five = [run("bc-separate", "sparse", s, {"retract_success": 1.0, "success_rate": 0.0}) for s in range(5)]
+    assert judge(claim("threshold = 0.6"), store(five)).caveat == ""
+
+
+def test_a_reference_budgeted_in_episodes_does_not_make_a_steps_claim_short():
+    """fig11-a3c-sparse-fails compares a3c (steps) with random (episodes): only a3c's steps count."""
+    (c,) = [c for c in load_claims() if c.id == "fig11-a3c-sparse-fails"]
+
+    def mario(algorithm: str, reward: str, budget: dict) -> list[Run]:
+        spec = {"algorithm": algorithm, "env": "mario-1-1", "reward": reward, **budget}
+        return [Run(f"{algorithm}{s}", spec | {"seed": s}, "complete", {"progress_mean": v}) for s, v in enumerate([0.2, 0.21, 0.22])]
+
+    a3c, rnd = mario("a3c", "sparse", {"steps": 10_000_000}), mario("random", "none", {"episodes": 100})
+    er = ExperimentRuns(load_experiment("fig11"), "thesis", a3c + rnd, "run id", [r.cell for r in (a3c[0], rnd[0])])
+    v = judge(c, er)
+    assert v.verdict == "reproduced", v.why
+    short = [Run(r.run_id, {**r.spec, "steps": 8000}, "complete", r.summary) for r in a3c]
+    er_short = ExperimentRuns(er.experiment, "quick", short + rnd, "run id", er.cells)
+    assert judge(c, er_short).verdict == "inconclusive at this budget"
+    assert "a3c ran 8000 steps, the claim" in judge(c, er_short).why and "random ran" not in judge(c, er_short).why
+
+
+def test_every_shipped_claim_names_what_the_thesis_plotted():
+    claims = load_claims()
+    assert all(c.plotted for c in claims)
+    separate = [c for c in claims if c.algorithm in ("bc-separate", "bc-separate-freeze") and c.metric != "episodes"]
+    assert separate and all(c.metric == "retract_success" and c.also == "success_rate" for c in separate)
+
+
+def test_claim_keys_are_checked():
+    with pytest.raises(InputError, match="'also' names its own metric"):
+        claim('also = "retract_success"')
+    with pytest.raises(InputError, match="'than' takes algorithm, reward"):
+        claim('than = { algorithm = "bc-e2e", reward = "sparse", metrc = "x" }', rule="greater")
+    assert math.isnan(judge(claim("threshold = 0.6"), store(E2E)).ours.mean)  # no bc-separate runs at all
