@@ -8,6 +8,7 @@ the harness has for the same cell: it is judged by the same rule and shown besid
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -185,7 +186,7 @@ def judge(claim: Claim, er: ExperimentRuns, metric: str = "") -> Verdict:
     else:
         est, poi = mean_ci(groups[0][1], metric_bounds(metric)), NAN
     verdict, why = _decide(claim.rule, est, claim)
-    if claim.than:
+    if claim.than and not math.isnan(est.p):
         why += f"; permutation p = {est.p:.3g}" + (" (the smallest possible at these seeds)" if est.p <= est.p_min + 1e-12 else "")
     also = judge(claim, er, claim.also) if claim.also and metric == claim.metric else None
     unit, _ = groups[0][0][0].budget
