@@ -42,7 +42,7 @@ def budget_notes(specs: list[RunSpec], root: Path) -> list[str]:
     """One sentence per (algorithm, env, budget) far beyond the thesis's budget for that env, with the
     time the store's runs predict; nothing for budgets within FAR_BEYOND times the thesis's."""
     notes = []
-    for algorithm, env, unit, budget in dict.fromkeys((s.algorithm, s.env, *_budget(s)) for s in specs):
+    for algorithm, env, unit, budget in dict.fromkeys((s.algorithm, s.env, *s.budget) for s in specs):
         family = FAMILIES.get(env)
         if family is None or family.thesis_budget is None or budget is None:
             continue
@@ -56,7 +56,3 @@ def budget_notes(specs: list[RunSpec], root: Path) -> list[str]:
             eta = f"about {_duration(rate[0] * budget)} a run on this machine, at the pace of the {rate[1]} complete one(s) in {root}"
         notes.append(f"note: {algorithm} on {env}: {budget:,} {unit} is {budget / thesis:,.0f}x the thesis's {thesis:,}; {eta}")
     return notes
-
-
-def _budget(spec: RunSpec) -> tuple[str, int | None]:
-    return ("steps", spec.steps) if spec.steps is not None else ("episodes", spec.episodes)
