@@ -1,4 +1,4 @@
-"""A3C (Mnih et al. 2016) as thesis 3.1 builds it, on Super Mario Bros 1-1; plugin `a3c`.
+"""A3C (Mnih et al. 2016) as thesis 3.1 builds it, on Super Mario Bros 1-1 (and CartPole, MountainCar); plugin `a3c`.
 
 Hogwild training (algorithms/hogwild.py): `workers` spawned processes each play their own emulator
 with a local copy of the shared network and every `n_steps` push the gradient of their n-step
@@ -10,7 +10,18 @@ With `workers=1` a run is deterministic (same spec and seed, same numbers); with
 as Hogwild's interleaving of updates depends on the OS scheduler.
 
 This module is the Mario problem (`Problem`: the emulator, the conv-LSTM `ActorCritic`, the Mario
-figures and recordings) and the run (`train_with`), which algorithms/icm.py reuses with its bonus.
+figures and recordings), the small envs' problem (`ClassicProblem`: the same network with an MLP
+encoder for their state vectors; `encoder` picks it from the observation's shape) and the run
+(`train_with`), which algorithms/icm.py reuses with its bonus.
+
+On the small envs the plugin has defaults of its own (`CLASSIC`, in each run's config and id): Mario's
+are tuned for 10M frames of a slow emulator with rewards scaled to [-1, 1], these for 100k steps of a
+simulator that pays +1 a step for up to 500 steps: lr 1e-3 (few updates to spend); n_steps 20 (five
+times as many updates, as in Pathak et al.'s A3C); gamma 0.98 (a horizon of ~50 steps: enough to see
+a pole falling, with values up to 50 instead of 100); GAE lambda 0.95 and value weight 0.25 (lower
+variance advantages and a value loss that does not swamp the shared LSTM: one-worker runs with
+lambda 1 and weight 0.5 swung between 20 and 500 from one evaluation to the next); entropy weight
+0.05 (advantages of +-10 dwarf 0.01's bonus: the policy collapsed onto one action mid-run).
 """
 
 from __future__ import annotations
@@ -24,15 +35,15 @@ import torch
 from torch import nn
 
 from algorithms import hogwild
-from harness.envs import FAMILIES, mario
-from harness.plugin import CHECKPOINT, Algorithm, InputError, RunContext, eval_seed, save_checkpoint
+from harness.envs import FAMILIES, classic, mario
+from harness.plugin import CHECKPOINT, Algorithm, InputError, RunContext, eval_seed, save_checkpoint, train_seed
 
 
 @dataclass(frozen=True)
 class A3CConfig(hogwild.ActorCriticConfig):
     """The actor-critic's settings (workers, lr, gamma, gae_lambda, entropy_coef, value_coef,
     n_steps, max_grad_norm: algorithms/hogwild.py, at their defaults there) and how frames reach
-    the agent (thesis 3.1.3; mario.Preprocess)."""
+    the agent on Mario (thesis 3.1.3; mario.Preprocess; the small envs ignore these three)."""
 
     frame_skip: int = 4  # emulator frames per agent step (the agent sees the max of the last two)
     frame_stack: int = 4  # the last frames stacked as the network's input channels
@@ -72,11 +83,38 @@ class Encoder(nn.Sequential):
         return 32 * size * size
 
 
-class ActorCritic(hogwild.RecurrentActorCritic):
-    """Encoder -> LSTM 256 -> policy logits and value."""
+class VectorEncoder(nn.Sequential):
+    """A state vector's encoder: two fully connected layers of 64 units, ELU after each."""
 
-    def __init__(self, channels: int, n_actions: int, hidden: int = 256) -> None:
-        super().__init__(Encoder(channels), Encoder.features(), n_actions, hidden)
+    FEATURES = 64
+
+    def __init__(self, inputs: int) -> None:
+        super().__init__(nn.Linear(inputs, self.FEATURES), nn.ELU(), nn.Linear(self.FEATURES, self.FEATURES), nn.ELU())
+
+
+def encoder(shape: tuple[int, ...]) -> tuple[nn.Module, int]:
+    """The input encoder an observation of `shape` implies, and its feature count: the conv stack for
+    (stack, size, size) frames, the MLP for vectors."""
+    if len(shape) == 3:
+        return Encoder(shape[0]), Encoder.features(shape[1])
+    if len(shape) == 1:
+        return VectorEncoder(shape[0]), VectorEncoder.FEATURES
+    raise ValueError(f"no encoder for observations of shape {shape}")
+
+
+class ActorCritic(hogwild.RecurrentActorCritic):
+    """Encoder (chosen from the observation's shape) -> LSTM 256 -> policy logits and value."""
+
+    def __init__(self, shape: tuple[int, ...], n_actions: int, hidden: int = 256) -> None:
+        super().__init__(*encoder(shape), n_actions, hidden)
+
+
+def spaces(env: str, config: A3CConfig) -> tuple[tuple[int, ...], int]:
+    """(observation shape, number of actions) of an env family as the agent sees it."""
+    if env == mario.FAMILY:
+        return (config.frame_stack, mario.Preprocess.size, mario.Preprocess.size), mario.N_ACTIONS
+    spec = classic.SPECS[env]
+    return (spec.obs_dim,), spec.n_actions
 
 
 def frames(obs: np.ndarray, device: str = "cpu") -> torch.Tensor:
@@ -98,7 +136,7 @@ class Problem(hogwild.Problem[A3CConfig]):
         return mario.make_env(self.reward, preprocess(self.config))
 
     def make_model(self) -> ActorCritic:
-        return ActorCritic(self.config.frame_stack, mario.N_ACTIONS)
+        return ActorCritic(*spaces(mario.FAMILY, self.config))
 
     def inputs(self, obs: Any) -> torch.Tensor:
         return frames(obs, self.device)
@@ -132,10 +170,55 @@ class Problem(hogwild.Problem[A3CConfig]):
         rec.outcome(progress_max=episode["progress"], flag=float(episode["flag"]), return_ext=episode["ret"], return_int=reward_int)
 
 
+@dataclass
+class ClassicProblem(hogwild.Problem[A3CConfig]):
+    """CartPole or MountainCar (harness/envs/classic.py) under the run's reward setting: the state
+    vector through the MLP encoder; training workers start their env streams from the run's seed."""
+
+    family: str = classic.CARTPOLE
+
+    def make_env(self) -> gym.Env:
+        return classic.make_env(self.family, self.reward)
+
+    def make_model(self) -> ActorCritic:
+        return ActorCritic(*spaces(self.family, self.config))
+
+    def first_reset_seed(self, run_seed: int, rank: int) -> int:
+        return train_seed(run_seed, rank)
+
+    def inputs(self, obs: Any) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0).to(self.device)
+
+    def finished(self, info: dict[str, Any], steps: int, ret: float) -> dict[str, Any]:
+        return asdict(classic.finished(info, steps, ret))
+
+    def train_figures(self, episodes: list[dict[str, Any]]) -> dict[str, float]:
+        if not episodes:
+            return {}
+        return {
+            "train_return_mean": float(np.mean([e["ret"] for e in episodes])),
+            "train_success_rate": float(np.mean([e["success"] for e in episodes])),
+            **({"train_return_int": float(np.mean([e["return_int"] for e in episodes]))} if "return_int" in episodes[0] else {}),
+        }
+
+    def summarise(self, episodes: list[dict[str, Any]]) -> dict[str, float]:
+        return classic.summarise(self.family, [classic.Episode(**{k: e[k] for k in ("steps", "ret", "success")}) for e in episodes])
+
+    def record_outcome(self, rec: Any, episode: dict[str, Any], reward_int: float) -> None:
+        rec.outcome(success=float(episode["success"]), return_ext=episode["ret"], return_int=reward_int)
+
+
+def problem(ctx: RunContext, bonus: Any = None) -> hogwild.Problem[A3CConfig]:
+    """The run's problem: Mario's, or the small envs' for their families."""
+    if ctx.spec.env == mario.FAMILY:
+        return Problem(ctx.spec.reward, ctx.config, bonus, device=ctx.device)
+    return ClassicProblem(ctx.spec.reward, ctx.config, bonus, device=ctx.device, family=ctx.spec.env)
+
+
 # ---------------------------------------------------------------- the run
 
 
-def train_with(ctx: RunContext, problem: Problem) -> dict[str, Any]:
+def train_with(ctx: RunContext, problem: hogwild.Problem[A3CConfig]) -> dict[str, Any]:
     """The whole run: Hogwild training, an evaluation row at each snapshot, final weights saved."""
     env = problem.make_env()
     figures: dict[str, float] = {}
@@ -150,24 +233,28 @@ def train_with(ctx: RunContext, problem: Problem) -> dict[str, Any]:
         ctx.log(episode=episodes, env_step=steps, **figures, **train)
     env.close()
     save_checkpoint(ctx.run_dir / CHECKPOINT, {"config": asdict(problem.config), **state})
-    keep = (*FAMILIES[mario.FAMILY].metric_names, "return_ext", "return_int")
+    keep = (*FAMILIES[ctx.spec.env].metric_names, "return_mean", "return_ext", "return_int")
     return {"episodes": episodes, "env_steps": steps, **{k: figures[k] for k in keep if k in figures}}
 
 
 def train(ctx: RunContext) -> dict[str, Any]:
-    return train_with(ctx, Problem(ctx.spec.reward, ctx.config, device=ctx.device))
+    return train_with(ctx, problem(ctx))
 
 
-MARIO = {mario.FAMILY: mario.REWARDS}
+ENVS = {mario.FAMILY: mario.REWARDS, **{family: spec.rewards for family, spec in classic.SPECS.items()}}
+# The small envs' defaults (module docstring).
+CLASSIC = {"lr": 1e-3, "gamma": 0.98, "gae_lambda": 0.95, "value_coef": 0.25, "entropy_coef": 0.05, "n_steps": 20}
+ENV_CONFIG = {family: CLASSIC for family in classic.SPECS}
 A3C = Algorithm(
     name="a3c",
-    envs=MARIO,
+    envs=ENVS,
     config=A3CConfig,
     train=train,
     budget_units=("steps",),
     default_budget=20_000,
     default_eval_every=5_000,
     default_eval_episodes=3,
-    description="A3C (Hogwild workers, shared Adam, GAE) on Super Mario Bros 1-1",
+    description="A3C (Hogwild workers, shared Adam, GAE) on Super Mario Bros 1-1, CartPole, MountainCar",
     validate=check_config,
+    env_config=ENV_CONFIG,
 )

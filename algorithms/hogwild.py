@@ -136,6 +136,7 @@ class Bonus(Protocol):
         self, policy_loss: torch.Tensor, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, dict[str, float]]: ...
     def replace_extrinsic(self) -> bool: ...  # True: the bonus replaces the env's reward instead of adding to it
+    def clip_apart(self) -> bool: ...  # True: its gradient norm is clipped apart from the policy's (Pathak et al.)
 
 
 @dataclass
@@ -150,10 +151,16 @@ class Problem(ABC, Generic[C]):
     def make_bonus(self) -> Bonus | None:
         return self.bonus() if self.bonus is not None else None
 
-    # The env's side: make_env, a fresh env (gymnasium's API; a training worker calls reset(seed=rank) first, then
-    # reset()); make_model, a fresh network (the shared one is built after torch.manual_seed(run seed)); inputs, an
-    # observation as the model's batch-1 input on the problem's device; finished, the figures of a finished episode
-    # (sent by the worker); train_figures, the learning curve's figures of the training episodes since the last row.
+    def first_reset_seed(self, run_seed: int, rank: int) -> int:
+        """The seed of a training worker's first env reset: its rank (the env's own seeding, if any, makes
+        each worker's stream of episodes from it); a problem whose env draws its start states overrides it."""
+        return rank
+
+    # The env's side: make_env, a fresh env (gymnasium's API; a training worker calls
+    # reset(seed=first_reset_seed(...)) first, then reset(); evaluation seeds every episode); make_model, a fresh
+    # network (the shared one is built after torch.manual_seed(run seed)); inputs, an observation as the model's
+    # batch-1 input on the problem's device; finished, the figures of a finished episode (sent by the worker);
+    # train_figures, the learning curve's figures of the training episodes since the last row.
     @abstractmethod
     def make_env(self) -> Any: ...
     @abstractmethod
@@ -188,6 +195,24 @@ class Problem(ABC, Generic[C]):
 
     def record_outcome(self, rec: Any, episode: dict[str, Any], reward_int: float) -> None:
         rec.outcome(return_ext=episode["ret"], return_int=reward_int)
+
+
+def bootstrap(model: RecurrentActorCritic, x: torch.Tensor, state: State, terminated: bool) -> float:
+    """The value a segment's returns bootstrap from: 0 after a termination; V(s_T) of the state it ended
+    in otherwise, whether cut by `n_steps` or truncated (Gymnasium's terminated/truncated: a time limit
+    or a stall is not the end of the task, so the state still has a value)."""
+    if terminated:
+        return 0.0
+    with torch.no_grad():
+        return float(model(x, state)[1])
+
+
+def clip_gradients(modules: list[nn.Module], apart: bool, max_norm: float) -> None:
+    """Clip the gradient norm of each module to `max_norm` on its own (`apart`: the policy and the bonus, as
+    Pathak et al. do), or of all of them together."""
+    groups = [list(m.parameters()) for m in modules] if apart else [[p for m in modules for p in m.parameters()]]
+    for group in groups:
+        nn.utils.clip_grad_norm_(group, max_norm)
 
 
 def sync_grads(local: nn.Module, shared: nn.Module) -> None:
@@ -228,20 +253,20 @@ def worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, budget: 
     try:
         torch.set_num_threads(1)
         torch.manual_seed(seed * 1_000 + rank)
-        _train_worker(rank, problem, shared, budget, every)
+        _train_worker(rank, seed, problem, shared, budget, every)
         shared.messages.put(("exit", rank, 0, None))
     except Exception:
         shared.messages.put(("error", rank, 0, traceback.format_exc()))
         raise SystemExit(1) from None
 
 
-def _train_worker(rank: int, problem: Problem[Any], shared: Shared, budget: int, every: int) -> None:
+def _train_worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, budget: int, every: int) -> None:
     config, dev = problem.config, problem.device
     env, local, bonus = problem.make_env(), problem.make_model().to(dev), problem.make_bonus()
     pairs: list[tuple[nn.Module, nn.Module]] = [(local, shared.model)]  # (local, shared): the policy's, the bonus's
     if bonus is not None and shared.bonus is not None:
         pairs.append((bonus.module.to(dev), shared.bonus.module))
-    obs, _ = env.reset(seed=rank)  # the env's stream for this worker; the policy's sampling varies too
+    obs, _ = env.reset(seed=problem.first_reset_seed(seed, rank))  # this worker's stream; the policy's sampling varies too
     x, state = problem.inputs(obs), local.initial_state()  # each observation is turned into network input once
     ep_steps, ep_ret, ep_int = 0, 0.0, 0.0
     while not shared.stop.is_set():
@@ -263,6 +288,7 @@ def _train_worker(rank: int, problem: Problem[Any], shared: Shared, budget: int,
             ep_ret += float(reward)
             if done := bool(terminated or truncated):
                 break
+        terminated = bool(terminated)  # a segment that ends by truncation or n_steps bootstraps from V(s_T)
         seg_obs, seg_next, logits_l, values_l, actions, rewards = zip(*segment, strict=True)
         steps = len(actions)
         ep_steps += steps
@@ -272,12 +298,8 @@ def _train_worker(rank: int, problem: Problem[Any], shared: Shared, budget: int,
             r_int = bonus.rewards(obs_t, next_t, acts)
             ep_int += float(r_int.sum())
             r = r_int if bonus.replace_extrinsic() else r + r_int
-        bootstrap = 0.0
-        if not done:
-            with torch.no_grad():
-                bootstrap = float(local(x, state)[1])
         values = torch.cat(values_l)
-        adv = advantages(r, values.detach(), bootstrap, config.gamma, config.gae_lambda)
+        adv = advantages(r, values.detach(), bootstrap(local, x, state, terminated), config.gamma, config.gae_lambda)
         loss, stats = actor_critic_loss(torch.cat(logits_l), values, acts, adv, config)
         if bonus is not None:
             loss, extra = bonus.loss(loss, obs_t, next_t, acts)
@@ -286,7 +308,7 @@ def _train_worker(rank: int, problem: Problem[Any], shared: Shared, budget: int,
         for mine, _ in pairs:
             mine.zero_grad()
         loss.backward()
-        nn.utils.clip_grad_norm_([p for mine, _ in pairs for p in mine.parameters()], config.max_grad_norm)
+        clip_gradients([mine for mine, _ in pairs], bonus is not None and bonus.clip_apart(), config.max_grad_norm)
         for mine, theirs in pairs:
             sync_grads(mine, theirs)
         shared.optimizer.step()
@@ -371,7 +393,7 @@ def evaluate(
         for e in range(episodes):
             gen = torch.Generator().manual_seed(seed * 1_000 + e)
             with record(e) if record is not None else NULL_ROLLOUT as rec:
-                obs, _ = env.reset()
+                obs, _ = env.reset(seed=seed * 1_000 + e)  # (Mario's emulator draws nothing from it)
                 state, steps, ret, r_int, done = model.initial_state(), 0, 0.0, 0.0, False
                 x = problem.inputs(obs)
                 while not done:

@@ -1,18 +1,29 @@
 """The intrinsic curiosity module (Pathak et al. 2017; thesis 3.2, eqs. 17-22); plugin `a3c-icm`.
 
-It plugs into A3C's Hogwild loop (algorithms/hogwild.py), on A3C's Mario problem (algorithms/a3c.py),
-as its exploration bonus (the loop is not copied):
+It plugs into A3C's Hogwild loop (algorithms/hogwild.py), on A3C's problems (algorithms/a3c.py: Mario,
+CartPole, MountainCar), as its exploration bonus (the loop is not copied):
 
-- features phi(s) from a conv encoder of the same shape as the policy's (its own weights);
+- features phi(s) from an encoder of the same shape as the policy's (its own weights): the conv stack
+  for frames, the MLP for state vectors;
 - inverse model g(phi(s_t), phi(s_t+1)) -> logits of a_t, loss L_I = cross-entropy (eq. 19);
 - forward model f(phi(s_t), a_t) -> phi'(s_t+1), loss L_F = ||phi' - phi(s_t+1)||^2 / 2 (eq. 20);
 - intrinsic reward r_i = eta / 2 ||phi' - phi(s_t+1)||^2 (eq. 21), added to the extrinsic reward
   (under reward `none` it is the only reward);
 - joint loss lambda * (A3C loss) + (1 - beta) L_I + beta L_F (eq. 22), one optimiser for both.
 
-The forward loss does not reach the encoder (its inputs are detached): the features are learned by
-the inverse model alone, as the paper intends, so that they keep only what the agent can affect and
-the forward model cannot make prediction trivial by shrinking them.
+Both losses train the encoder, as eq. 22 minimises over the ICM's parameters with both and as
+Pathak et al.'s code does (no stop-gradient on phi(s_t) or phi(s_t+1)): the inverse loss keeps the
+features to what the agent can affect, and so stops the forward loss from shrinking them to nothing.
+`forward_detach=true` is Burda et al.'s (2018) later convention instead: the forward loss sees
+detached features, so the inverse loss alone trains the encoder.
+
+Loss scales, per sample, as in Pathak et al.'s code: there the policy's loss is a batch mean times
+the rollout length 20 (so a sum: weight 1 per sample) and the ICM's is PREDICTION_LR_SCALE = 10 times
+the same (weight 10), which is eq. 22 with lambda = 0.1 divided by lambda. So here every loss is a sum
+over the segment and the minimised loss is eq. 22 / lambda = (A3C loss) + ((1 - beta) L_I + beta L_F)
+/ lambda: the same minimiser as eq. 22, and the policy's gradient has the scale of plain A3C's (its
+clipping at max_grad_norm means the same). The policy's and the ICM's gradients are clipped to
+max_grad_norm apart, as Pathak et al. do (`joint_clip=true`: one norm over both).
 """
 
 from __future__ import annotations
@@ -33,17 +44,19 @@ from harness.plugin import Algorithm, InputError, RunContext
 @dataclass(frozen=True)
 class ICMConfig(a3c.A3CConfig):
     beta: float = 0.2  # forward vs inverse loss weight
-    policy_weight: float = 0.1  # lambda: the A3C loss's weight against the curiosity losses
+    policy_weight: float = 0.1  # lambda: the A3C loss's weight against the curiosity losses (eq. 22)
     eta: float = 0.01  # intrinsic reward scale
-    hidden: int = 256
+    hidden: int = 256  # units of the inverse and forward models' hidden layers
+    forward_detach: bool = False  # true: the forward loss sees detached features (Burda et al.), not eq. 22's
+    joint_clip: bool = False  # true: one gradient norm clip over policy and ICM together, not Pathak's apart
 
 
 class ICM(nn.Module):
-    def __init__(self, channels: int, n_actions: int, hidden: int = 256) -> None:
+    def __init__(self, shape: tuple[int, ...], n_actions: int, hidden: int = 256, forward_detach: bool = False) -> None:
         super().__init__()
-        features = a3c.Encoder.features()
         self.n_actions = n_actions
-        self.encoder = a3c.Encoder(channels)
+        self.forward_detach = forward_detach
+        self.encoder, features = a3c.encoder(shape)
         self.inverse = nn.Sequential(nn.Linear(2 * features, hidden), nn.ELU(), nn.Linear(hidden, n_actions))
         self.forward_model = nn.Sequential(nn.Linear(features + n_actions, hidden), nn.ELU(), nn.Linear(hidden, features))
 
@@ -52,8 +65,10 @@ class ICM(nn.Module):
         phi, phi_next = self.encoder(obs), self.encoder(next_obs)
         logits = self.inverse(torch.cat([phi, phi_next], 1))
         onehot = F.one_hot(actions, self.n_actions).float()
-        predicted = self.forward_model(torch.cat([phi.detach(), onehot], 1))
-        return phi_next.detach(), predicted, logits
+        if self.forward_detach:
+            phi, phi_next = phi.detach(), phi_next.detach()
+        predicted = self.forward_model(torch.cat([phi, onehot], 1))
+        return phi_next, predicted, logits
 
 
 @dataclass
@@ -70,20 +85,25 @@ class Curiosity:
             return self.config.eta / 2 * (predicted - phi_next).pow(2).sum(1)
 
     def loss(self, policy_loss: torch.Tensor, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor):
+        """Eq. 22 / lambda, every term summed over the segment (module docstring); the figures are per sample."""
         phi_next, predicted, logits = self.module(obs, next_obs, actions)
-        inverse = F.cross_entropy(logits, actions)
-        forward = 0.5 * (predicted - phi_next).pow(2).sum(1).mean()
-        beta = self.config.beta
-        total = self.config.policy_weight * policy_loss + (1 - beta) * inverse + beta * forward
-        return total, {"loss_inverse": inverse.item(), "loss_forward": forward.item()}
+        inverse = F.cross_entropy(logits, actions, reduction="sum")
+        forward = 0.5 * (predicted - phi_next).pow(2).sum()
+        beta, n = self.config.beta, len(actions)
+        total = policy_loss + ((1 - beta) * inverse + beta * forward) / self.config.policy_weight
+        return total, {"loss_inverse": inverse.item() / n, "loss_forward": forward.item() / n}
 
     def replace_extrinsic(self) -> bool:
         return not self.extrinsic
 
+    def clip_apart(self) -> bool:
+        return not self.config.joint_clip
 
-def make(config: ICMConfig, reward: str) -> Curiosity:
-    """A fresh module (module-level, so the A3C workers can build their own copy after spawn)."""
-    return Curiosity(config, ICM(config.frame_stack, mario.N_ACTIONS, config.hidden), extrinsic=reward != "none")
+
+def make(config: ICMConfig, reward: str, env: str = mario.FAMILY) -> Curiosity:
+    """A fresh module for env family `env` (module-level, so the A3C workers can build their own copy after spawn)."""
+    module = ICM(*a3c.spaces(env, config), config.hidden, config.forward_detach)
+    return Curiosity(config, module, extrinsic=reward != "none")
 
 
 def check_config(config: ICMConfig) -> None:
@@ -93,19 +113,20 @@ def check_config(config: ICMConfig) -> None:
 
 
 def train(ctx: RunContext) -> dict[str, Any]:
-    bonus = functools.partial(make, ctx.config, ctx.spec.reward)
-    return a3c.train_with(ctx, a3c.Problem(ctx.spec.reward, ctx.config, bonus, device=ctx.device))
+    bonus = functools.partial(make, ctx.config, ctx.spec.reward, ctx.spec.env)
+    return a3c.train_with(ctx, a3c.problem(ctx, bonus))
 
 
 A3C_ICM = Algorithm(
     name="a3c-icm",
-    envs=a3c.MARIO,
+    envs=a3c.ENVS,
     config=ICMConfig,
     train=train,
     budget_units=("steps",),
     default_budget=a3c.A3C.default_budget,
     default_eval_every=a3c.A3C.default_eval_every,
     default_eval_episodes=a3c.A3C.default_eval_episodes,
-    description="A3C with the intrinsic curiosity module (Pathak et al. 2017) on Super Mario Bros 1-1",
+    description="A3C with the intrinsic curiosity module (Pathak et al. 2017) on Super Mario Bros 1-1, CartPole, MountainCar",
     validate=check_config,
+    env_config=a3c.ENV_CONFIG,
 )

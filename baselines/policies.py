@@ -1,7 +1,7 @@
 """Reference policies, registered as plugins: the scripted expert and uniform random actions.
 
 They train for zero steps: their whole budget is played on evaluation seeds, so their success rate
-(Fetch) or progress through the level (Mario, where random is the yardstick every curiosity claim
+(Fetch, MountainCar), return (CartPole) or progress through the level (Mario, where random is the yardstick every curiosity claim
 is judged against: docs/design.md, "Mario protocol (Fig. 11)") is what the learners are read against.
 """
 
@@ -12,11 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.envs import fetch, mario
+from harness.envs import classic, fetch, mario
 from harness.plugin import Algorithm, RunContext, eval_seed
 
 FETCH = {fetch.FAMILY: ("sparse", "dense")}
 MARIO = {mario.FAMILY: mario.REWARDS}
+CLASSIC = {family: spec.rewards for family, spec in classic.SPECS.items()}
 
 
 @dataclass(frozen=True)
@@ -79,8 +80,39 @@ def play_mario(ctx: RunContext) -> dict:
     return {"episodes": len(played), "env_steps": steps, **mario.summarise(played)}
 
 
+def play_classic(ctx: RunContext) -> dict:
+    """Uniformly random actions on CartPole or MountainCar for the budget, each episode from its own
+    evaluation seed; each metrics row holds the family's figures over the episodes so far."""
+    family = ctx.spec.env
+    env = classic.make_env(family, ctx.spec.reward)
+    rng = np.random.default_rng(ctx.spec.seed)
+    unit, budget = ctx.spec.budget[0], ctx.budget
+    every = ctx.spec.eval_every or budget
+    played: list[classic.Episode] = []
+    steps, next_log = 0, every
+    while (used := len(played) if unit == "episodes" else steps) < budget:
+        env.reset(seed=eval_seed(ctx.spec.seed, len(played)))
+        done, n, ret, info = False, 0, 0.0, dict[str, object]()
+        while not done:
+            _, reward, terminated, truncated, info = env.step(int(rng.integers(classic.SPECS[family].n_actions)))
+            n, ret, done = n + 1, ret + float(reward), terminated or truncated
+        played.append(classic.finished(info, n, ret))
+        steps += n
+        used = len(played) if unit == "episodes" else steps
+        if used >= min(next_log, budget):
+            ctx.log(episode=len(played), env_step=steps, **classic.summarise(family, played))
+            next_log = (used // every + 1) * every
+    env.close()
+    return {"episodes": len(played), "env_steps": steps, **classic.summarise(family, played)}
+
+
 def _play(make: Callable[[RunContext], fetch.Controller]) -> Callable[[RunContext], dict]:
-    return lambda ctx: play_mario(ctx) if ctx.spec.env == mario.FAMILY else play(ctx, make(ctx))
+    def run(ctx: RunContext) -> dict:
+        if ctx.spec.env == mario.FAMILY:
+            return play_mario(ctx)
+        return play_classic(ctx) if ctx.spec.env in classic.SPECS else play(ctx, make(ctx))
+
+    return run
 
 
 def _reference(name: str, make: Callable[[RunContext], fetch.Controller], description: str, envs: dict = FETCH) -> Algorithm:
@@ -100,6 +132,6 @@ EXPERT = _reference("expert", lambda ctx: fetch.expert(), "the thesis author's s
 RANDOM = _reference(
     "random",
     lambda ctx: fetch.RandomController(np.random.default_rng(ctx.spec.seed)),
-    "uniform random actions (Fetch: in [-1, 1]; Mario: one of the 7 button sets)",
-    envs={**FETCH, **MARIO},
+    "uniform random actions (Fetch: in [-1, 1]; Mario: one of the 7 button sets; CartPole, MountainCar: one of theirs)",
+    envs={**FETCH, **MARIO, **CLASSIC},
 )

@@ -28,8 +28,10 @@ class FigureLayout:
     y: str
     xlabel: str
     ylabel: str
-    panels: str  # "reward": one panel per reward setting; "compare": one panel per algorithm against `baseline`
-    baseline: str | None = None  # drawn in every panel ("compare") or as a horizontal level ("reward")
+    # "reward": one panel per reward setting; "compare": one panel per algorithm against `baseline`; "env": one
+    # panel per (env family, reward), each on its family's first metric, `baseline` on the same env as a level
+    panels: str
+    baseline: str | None = None  # drawn in every panel ("compare") or as a horizontal level ("env")
     reference: tuple[str, str] | None = None  # (algorithm, reward) drawn as a horizontal line in every panel
     stages: bool = False  # mark stage boundaries (metrics.csv's stage column)
 
@@ -44,6 +46,8 @@ LAYOUTS = {
     "cortex": FigureLayout(
         "episode", "success_rate", "sequencer training episodes", "success rate", "reward", reference=("bc-e2e", "sparse")
     ),
+    # CartPole's return and MountainCar's flag rate on axes of their own, random's final figure on each env as a level
+    "fig11-lite": FigureLayout("env_step", "return_mean", "env steps", "", "env", baseline="random"),
 }
 STAGE_STYLES = {"manipulate": ("dimgrey", "--"), "retract": ("black", ":")}
 
@@ -99,15 +103,15 @@ def _stage_boundaries(runs: list[Run], x: str) -> list[tuple[str, float]]:
     return marks
 
 
-def _draw(ax: Any, runs: list[Run], layout: FigureLayout, label: str, colour: str) -> None:
-    grid, mean, low, high = curve(runs, layout.x, layout.y)
+def _draw(ax: Any, runs: list[Run], layout: FigureLayout, label: str, colour: str, y: str) -> None:
+    grid, mean, low, high = curve(runs, layout.x, y)
     if not len(grid):
         ax.text(0.5, 0.5, f"{label}: no complete runs", transform=ax.transAxes, ha="center")
         return
     n = sum(r.status == "complete" for r in runs)
     ax.plot(grid, mean, color=colour, label=f"{label} (n={n})")
     ax.fill_between(grid, low, high, color=colour, alpha=0.2, linewidth=0)
-    finals = [(r.summary.get("episodes" if layout.x == "episode" else "env_steps"), r.summary.get(layout.y)) for r in runs]
+    finals = [(r.summary.get("episodes" if layout.x == "episode" else "env_steps"), r.summary.get(y)) for r in runs]
     finals = [(a, b) for a, b in finals if isinstance(a, (int, float)) and isinstance(b, (int, float))]
     if finals and layout.stages:
         ax.scatter(
@@ -177,30 +181,40 @@ def _write_profile(er: ExperimentRuns, folder: Path, measures: dict[tuple[str, s
 
 
 def _write_curves(er: ExperimentRuns, folder: Path) -> Path:
-    """The learning curves: one panel per reward setting or per compared algorithm."""
+    """The learning curves: one panel per reward setting, per compared algorithm or per (env, reward)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     layout = _layout(er)
-    panels: list[tuple[str, list[str], str]]  # (reward, algorithms drawn, title) per panel
+    # (env or None: every env, reward, algorithms drawn, title, metric, reference cell drawn as a level) per panel
+    panels: list[tuple[str | None, str, list[str], str, str, tuple[str, str, str] | None]]
+    reference = next((c for c in er.cells if layout.reference and (c[0], c[2]) == layout.reference), None)
     if layout.panels == "compare":
         baseline = layout.baseline
         assert baseline is not None, "a compare layout names its baseline"
-        panels = [(c[2], [baseline, c[0]], f"{c[0]} vs {baseline}") for c in er.cells if c[0] != baseline]
+        panels = [(None, c[2], [baseline, c[0]], f"{c[0]} vs {baseline}", layout.y, reference) for c in er.cells if c[0] != baseline]
+    elif layout.panels == "env":
+        panels = []
+        for env, reward in dict.fromkeys((c[1], c[2]) for c in er.cells):
+            algos = [c[0] for c in er.cells if c[1:] == (env, reward) and c[0] != layout.baseline]
+            level = next((c for c in er.cells if c[0] == layout.baseline and c[1] == env), None)
+            metric = FAMILIES[env].metric_names[0] if env in FAMILIES else layout.y
+            if algos:
+                panels.append((env, reward, algos, f"{env}, reward: {reward}", metric, level))
     else:
         rewards = list(dict.fromkeys(c[2] for c in er.cells))
         drawn = [(r, [c[0] for c in er.cells if c[2] == r and (c[0], c[2]) != layout.reference]) for r in rewards]
-        panels = [(r, algos, f"reward: {r}") for r, algos in drawn if algos]
+        panels = [(None, r, algos, f"reward: {r}", layout.y, reference) for r, algos in drawn if algos]
     ncols = 2 if len(panels) == 4 else len(panels)
     nrows = math.ceil(len(panels) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.6 * nrows), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.6 * nrows), sharey=layout.panels != "env", squeeze=False)
     colours = dict(zip(dict.fromkeys(c[0] for c in er.cells), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4, strict=False))
-    for ax, (reward, algos, title) in zip(axes.flat, panels, strict=True):
+    for ax, (only, reward, algos, title, metric, level) in zip(axes.flat, panels, strict=False):
         for algo in algos:
-            runs = [r for r in er.runs if r.cell[0] == algo and r.cell[2] == reward]
-            _draw(ax, runs, layout, algo, colours[algo])
+            runs = [r for r in er.runs if r.cell[0] == algo and r.cell[2] == reward and only in (None, r.cell[1])]
+            _draw(ax, runs, layout, algo, colours[algo], metric)
             if layout.stages and algo != layout.baseline:
                 seen = set()
                 for stage, at in _stage_boundaries(runs, layout.x):
@@ -208,19 +222,23 @@ def _write_curves(er: ExperimentRuns, folder: Path) -> Path:
                     colour, style = STAGE_STYLES.get(stage, ("grey", "-."))
                     ax.axvline(at, color=colour, linestyle=style, linewidth=0.8, label=lbl)
                     seen.add(stage)
-        if layout.reference:
-            ref = complete_values(er.find_cell(*layout.reference), layout.y)
-            if ref:
-                est = mean_ci(ref, metric_bounds(layout.y))
-                ax.axhline(est.mean, color="black", linestyle="--", linewidth=1, label=f"{layout.reference[0]}, final (n={est.n})")
-                if est.n >= 2:
-                    ax.axhspan(est.low, est.high, color="black", alpha=0.08, linewidth=0)
+        ref = complete_values([r for r in er.runs if r.cell == level], metric) if level else []
+        if level and ref:
+            est = mean_ci(ref, metric_bounds(metric))
+            ax.axhline(est.mean, color="black", linestyle="--", linewidth=1, label=f"{level[0]}, final (n={est.n})")
+            if est.n >= 2:
+                ax.axhspan(est.low, est.high, color="black", alpha=0.08, linewidth=0)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel(layout.xlabel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
-    for row in axes:
-        row[0].set_ylabel(layout.ylabel)
+        if layout.panels == "env":
+            ax.set_ylabel(metric)
+    if layout.panels != "env":
+        for row in axes:
+            row[0].set_ylabel(layout.ylabel)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
     fig.suptitle(f"{er.experiment.name} ({er.profile} profile): mean over seeds, 95% Student-t band", fontsize=10)
     fig.tight_layout()
     return _save(fig, folder / f"{er.experiment.name}.png")

@@ -65,6 +65,9 @@ class Algorithm:
     # `needs(spec, config)` gives their specs; the runner runs them first, into the same store, and
     # hands them over as `ctx.needs[name]`. None, or an empty dict: the run needs no other run.
     needs: Callable[[RunSpec, Any], dict[str, RunSpec]] | None = None
+    # Config defaults of its own per env family, over the dataclass's and under a spec's config (A3C on
+    # CartPole: another learning rate than on Mario); they are in the resolved config, so in the run id.
+    env_config: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -17,15 +17,17 @@ from harness.spec import MAX_BUDGET, MAX_SEED, RunSpec, coerce, positive, run_id
 from harness.store import CHECKPOINT, file_sha256
 
 
-def resolve_config(algo: Algorithm, overrides: dict[str, Any]) -> Any:
-    """The algorithm's config dataclass with `overrides` applied and type-checked."""
+def resolve_config(algo: Algorithm, overrides: dict[str, Any], env: str | None = None) -> Any:
+    """The algorithm's config dataclass with its defaults for `env` (`Algorithm.env_config`), then
+    `overrides`, applied and type-checked."""
     hints = typing.get_type_hints(algo.config)
     names = [f.name for f in dataclasses.fields(algo.config)]
     unknown = sorted(set(overrides) - set(names))
     if unknown:
         known = f"known keys: {', '.join(names)}" if names else "it takes no config keys"
         raise InputError(f"unknown config key {unknown[0]!r} for {algo.name}; {known}")
-    typed = {k: coerce(k, hints[k], v, algo.name) for k, v in overrides.items()}
+    values = {**algo.env_config.get(env or "", {}), **overrides}
+    typed = {k: coerce(k, hints[k], v, algo.name) for k, v in values.items()}
     return algo.config(**typed)
 
 
@@ -62,7 +64,7 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
     if eval_episodes is not None and algo.default_eval_episodes is None:
         raise InputError(f"{algo.name} does not take eval_episodes")
     eval_episodes = positive("eval_episodes", eval_episodes) if eval_episodes is not None else algo.default_eval_episodes
-    config = resolve_config(algo, dict(spec.config))
+    config = resolve_config(algo, dict(spec.config), spec.env)
     files = {
         f.name: Path(getattr(config, f.name)) for f in dataclasses.fields(config) if f.metadata.get(INPUT_FILE) and getattr(config, f.name)
     }
@@ -111,7 +113,7 @@ def needs(resolved: RunSpec, registry: Registry, depth: int = 0) -> dict[str, Ru
         return {}
     if depth >= MAX_DEPTH:
         raise InputError(f"{resolved.algorithm} needs runs that need runs {MAX_DEPTH} deep: the plugins' needs form a cycle")
-    config = resolve_config(algo, dict(resolved.config))
+    config = resolve_config(algo, dict(resolved.config), resolved.env)
     out = {}
     for name, spec in algo.needs(resolved, config).items():
         try:

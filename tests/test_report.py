@@ -171,7 +171,7 @@ def test_claim_judged_each_way(tmp_path_factory, c, verdict):
 
 
 def test_claims_file_is_validated():
-    assert {c.experiment for c in load_claims()} == {"fig11", "fig12", "cortex"}
+    assert {c.experiment for c in load_claims()} == {"fig11", "fig12", "cortex", "fig11-lite"}
     assert all(c.source.startswith("public code") for c in load_claims() if c.experiment == "cortex")
     with pytest.raises(InputError, match="unknown key 'treshold'"):
         parse_claims(CLAIMS.format(id="x", algorithm="a", rule="at_least", extra="treshold = 1", budget=1), "t")

@@ -1,9 +1,10 @@
 import pytest
 
 from harness import registry
+from harness.envs import FAMILIES
 from harness.errors import InputError
 from harness.resolve import resolve
-from harness.spec import PROFILES, RunSpec, builtin_experiments, load_experiment, parse_experiment, parse_sets, run_id
+from harness.spec import RunSpec, builtin_experiments, load_experiment, parse_experiment, parse_sets, run_id
 
 
 @pytest.fixture
@@ -134,14 +135,16 @@ def test_malformed_experiments_are_refused(text, message):
 def test_unknown_profile_and_experiment():
     with pytest.raises(InputError, match="has no profile 'huge'"):
         load_experiment("references").runs("huge")
-    with pytest.raises(InputError, match="unknown experiment 'fig99'; known experiments: cortex, fig11, fig12, references"):
+    with pytest.raises(InputError, match="unknown experiment 'fig99'; known experiments: cortex, fig11, fig11-lite, fig12, references"):
         load_experiment("fig99")
 
 
 @pytest.mark.parametrize("name", builtin_experiments())
 def test_builtin_experiments_resolve_in_every_profile(reg, name):
     exp = load_experiment(name)
-    assert set(PROFILES) <= set(exp.profiles)
+    assert {"smoke", "quick"} <= set(exp.profiles)
+    # a thesis profile where the thesis ran these envs (fig11-lite carries its claims to envs it never ran)
+    assert ("thesis" in exp.profiles) == any(FAMILIES[g.env].thesis_budget is not None for g in exp.grids)
     for profile in exp.profiles:
         runs = exp.runs(profile)
         assert len(runs) == len({run_id(resolve(r, reg)[0]) for r in runs})

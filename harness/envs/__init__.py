@@ -3,7 +3,7 @@
 The table is explicit (no discovery). Each family owns its headline metrics, the figures every
 run's summary.json carries and that the CLI, tables, claims, comparisons and recordings lead
 with, in this order; the adapters (harness.envs.fetch, harness.envs.mario) are imported only when
-a run needs them, so that `rrlbench list` stays fast.
+a run needs them, so that `rrlbench list` stays fast (harness.envs.classic: CartPole and MountainCar).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Metric:
-    """A headline figure of an env family, in [0, 1]."""
+    """A headline figure of an env family, in [0, 1] (CartPole's `return_mean` aside: 0 to 500)."""
 
     name: str
     description: str
@@ -61,6 +61,23 @@ FAMILIES: dict[str, EnvFamily] = {
             ),
             "env_steps",
             ("steps", 10_000_000),  # A3C / ICM, Fig. 11 (docs/design.md, "Mario protocol")
+        ),
+        EnvFamily(
+            "cartpole",
+            ("dense",),
+            "Gymnasium CartPole-v1: 2 actions, 4-d state, +1 a step, truncated at 500 steps",
+            (
+                Metric("return_mean", "mean evaluation return (steps the pole stayed up, 500 at most; random: about 20)"),
+                Metric("progress_mean", "mean evaluation return / 500"),
+            ),
+            "env_steps",
+        ),
+        EnvFamily(
+            "mountain-car",
+            ("sparse", "none"),
+            "Gymnasium MountainCar-v0: 3 actions, 2-d state scaled to [-1, 1], sparse: +1 at the flag, truncated at 200 steps",
+            (Metric("success_rate", "fraction of evaluation episodes that reached the flag"),),
+            "env_steps",
         ),
     )
 }

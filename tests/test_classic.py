@@ -1,0 +1,111 @@
+"""A3C and A3C+ICM on the small envs (CartPole, MountainCar): the thesis's equations where the code
+could drift from them, the env families, and a learning test that fails when the algorithm breaks."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from algorithms import a3c, hogwild, icm
+from conftest import cli
+from harness import registry
+from harness.envs import FAMILIES, classic
+from harness.resolve import resolve
+from harness.spec import RunSpec
+
+LEARN_STEPS = 30_000  # the learning test's budget: under a minute on 2 cores
+LEARN_RETURN = 150.0  # far above random's ~20 (a broken advantage sign or optimiser stays near it)
+
+
+@pytest.mark.parametrize(("env", "shape"), [("mountain-car", (2,)), ("mario-1-1", (4, 84, 84))])
+@pytest.mark.parametrize("detach", [False, True])
+def test_the_forward_loss_alone_trains_the_encoder_unless_detached(env, shape, detach):
+    # beta = 1: the inverse loss has no weight, so any gradient on the encoder comes from L_F (eq. 22).
+    torch.manual_seed(0)
+    curiosity = icm.make(icm.ICMConfig(beta=1.0, forward_detach=detach), "none", env)
+    obs, nxt = torch.rand(5, *shape), torch.rand(5, *shape)
+    loss, _ = curiosity.loss(torch.zeros(()), obs, nxt, torch.tensor([0, 1, 2, 1, 0]))
+    loss.backward()
+    grads = [p.grad for p in curiosity.module.encoder.parameters()]
+    norm = sum(float(g.norm()) for g in grads if g is not None)
+    assert (norm == 0.0) if detach else (norm > 0.0)
+
+
+def test_the_curiosity_losses_weigh_ten_to_one_per_sample_against_the_policy():
+    # Eq. 22 / lambda with sums over the segment: per sample, A3C's loss 1 and the ICM's 1 / lambda = 10.
+    config = icm.ICMConfig(beta=0.2)
+    curiosity = icm.make(config, "sparse", "cartpole")
+    obs, nxt, acts = torch.rand(8, 4), torch.rand(8, 4), torch.tensor([0, 1] * 4)
+    total, stats = curiosity.loss(torch.tensor(3.0), obs, nxt, acts)
+    per_sample = (1 - config.beta) * stats["loss_inverse"] + config.beta * stats["loss_forward"]
+    assert total.item() == pytest.approx(3.0 + 8 * per_sample / config.policy_weight, rel=1e-5)
+    assert curiosity.clip_apart() and not icm.make(icm.ICMConfig(joint_clip=True), "sparse", "cartpole").clip_apart()
+
+
+def test_gradients_are_clipped_apart_or_jointly():
+    policy, bonus = torch.nn.Linear(1, 1, bias=False), torch.nn.Linear(1, 1, bias=False)
+    for module, g in ((policy, 1.0), (bonus, 100.0)):
+        module.weight.grad = torch.full((1, 1), g)
+    hogwild.clip_gradients([policy, bonus], apart=True, max_norm=40.0)
+    assert float(policy.weight.grad) == pytest.approx(1.0) and float(bonus.weight.grad) == pytest.approx(40.0)
+    policy.weight.grad, bonus.weight.grad = torch.full((1, 1), 1.0), torch.full((1, 1), 100.0)
+    hogwild.clip_gradients([policy, bonus], apart=False, max_norm=40.0)
+    assert float(policy.weight.grad) == pytest.approx(40.0 / 100.005, rel=1e-4)
+
+
+def test_a_truncated_segment_bootstraps_from_the_value_head_a_terminated_one_from_zero():
+    env = classic.make_env("mountain-car", "sparse")  # random actions never reach the flag in 200 steps
+    obs, _ = env.reset(seed=0)
+    model = a3c.ActorCritic((2,), 3)
+    x, state, steps = torch.as_tensor(obs).unsqueeze(0), model.initial_state(), 0
+    terminated = truncated = False
+    while not (terminated or truncated):
+        with torch.no_grad():
+            _, _, state = model(x, state)
+        obs, reward, terminated, truncated, info = env.step(steps % 3)
+        x, steps = torch.as_tensor(obs).unsqueeze(0), steps + 1
+    assert truncated and not terminated and steps == 200 and reward == 0.0 and not info["success"]
+    with torch.no_grad():
+        value = float(model(x, state)[1])
+    assert hogwild.bootstrap(model, x, state, terminated=False) == value != 0.0
+    assert hogwild.bootstrap(model, x, state, terminated=True) == 0.0
+
+
+def test_the_small_envs_have_their_own_defaults_and_mario_keeps_its_own():
+    reg = registry.load()
+    on = {env: resolve(RunSpec("a3c", env, FAMILIES[env].rewards[0], 0), reg)[0].config for env in ("cartpole", "mario-1-1")}
+    assert {k: on["cartpole"][k] for k in a3c.CLASSIC} == a3c.CLASSIC
+    assert {k: on["mario-1-1"][k] for k in a3c.CLASSIC} == {k: getattr(a3c.A3CConfig(), k) for k in a3c.CLASSIC}
+    assert on["mario-1-1"]["lr"] == 1e-4 and on["mario-1-1"]["n_steps"] == 50
+    given = resolve(RunSpec("a3c-icm", "cartpole", "dense", 0, config={"lr": 5e-4}), reg)[0].config
+    assert given["lr"] == 5e-4 and given["gamma"] == a3c.CLASSIC["gamma"]
+
+
+def _summary(tmp, *args: str) -> dict:
+    r = cli("run", *args, "--results", str(tmp))
+    assert r.returncode == 0, r.stderr
+    (run,) = (tmp / "runs").iterdir()
+    return json.loads((run / "summary.json").read_text())
+
+
+def test_random_on_the_small_envs(tmp_path):
+    cart = _summary(tmp_path / "c", "random", "--env", "cartpole", "--episodes", "30")
+    assert 10 < cart["return_mean"] < 40 and cart["progress_mean"] == pytest.approx(cart["return_mean"] / 500)
+    car = _summary(tmp_path / "m", "random", "--env", "mountain-car", "--reward", "sparse", "--episodes", "5")
+    assert car["success_rate"] == 0.0 and car["return_mean"] == 0.0 and car["env_steps"] == 5 * 200
+
+
+def test_a3c_icm_runs_on_mountain_car_with_curiosity_alone(tmp_path):
+    s = _summary(tmp_path, "a3c-icm", "--env", "mountain-car", "--reward", "none", "--steps", "400", "--eval-episodes", "1",
+                 "--set", "workers=1")  # fmt: skip
+    assert s["env_steps"] == 400 and s["success_rate"] in (0.0, 1.0) and s["return_int"] > 0
+
+
+def test_a3c_learns_cartpole(tmp_path):
+    """One worker, fixed seed: deterministic. Flipping the advantage's sign or giving the worker an Adam
+    of its own (updating its local copy, not the shared weights) leaves the return near random's."""
+    s = _summary(tmp_path, "a3c", "--env", "cartpole", "--seed", "1", "--steps", str(LEARN_STEPS), "--eval-every", str(LEARN_STEPS),
+                 "--eval-episodes", "10", "--set", "workers=1")  # fmt: skip
+    assert s["return_mean"] >= LEARN_RETURN, s
