@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -55,55 +56,40 @@ def play(ctx: RunContext, controller: fetch.Controller) -> dict:
     return {"episodes": episodes, "env_steps": steps, "success_rate": successes / episodes, "return_mean": total_return / episodes}
 
 
-def play_mario(ctx: RunContext) -> dict:
-    """Uniformly random buttons (one of the 7 SIMPLE_MOVEMENT actions per agent step) for the budget;
-    each metrics row holds the Mario figures over the episodes so far."""
-    env = mario.make_env(ctx.spec.reward)
+def play_random(ctx: RunContext, env: Any, n_actions: int, finished: Callable, summarise: Callable) -> dict:
+    """Uniformly random discrete actions for the budget, each episode from its own evaluation seed; each
+    metrics row holds `summarise` of the episodes so far (`finished(info, steps, return)` makes one)."""
     rng = np.random.default_rng(ctx.spec.seed)
     unit, budget = ctx.spec.budget[0], ctx.budget
     every = ctx.spec.eval_every or budget
-    played: list[mario.Episode] = []
-    steps, next_log = 0, every
-    while (used := len(played) if unit == "episodes" else steps) < budget:
-        env.reset(seed=eval_seed(ctx.spec.seed, len(played)))
-        done, n, ret = False, 0, 0.0
-        while not done:
-            _, reward, terminated, truncated, info = env.step(int(rng.integers(mario.N_ACTIONS)))
-            n, ret, done = n + 1, ret + float(reward), terminated or truncated
-        played.append(mario.finished(info, n, ret))
-        steps += n
-        used = len(played) if unit == "episodes" else steps
-        if used >= min(next_log, budget):
-            ctx.log(episode=len(played), env_step=steps, **mario.summarise(played))
-            next_log = (used // every + 1) * every
-    env.close()
-    return {"episodes": len(played), "env_steps": steps, **mario.summarise(played)}
-
-
-def play_classic(ctx: RunContext) -> dict:
-    """Uniformly random actions on CartPole or MountainCar for the budget, each episode from its own
-    evaluation seed; each metrics row holds the family's figures over the episodes so far."""
-    family = ctx.spec.env
-    env = classic.make_env(family, ctx.spec.reward)
-    rng = np.random.default_rng(ctx.spec.seed)
-    unit, budget = ctx.spec.budget[0], ctx.budget
-    every = ctx.spec.eval_every or budget
-    played: list[classic.Episode] = []
+    played: list[Any] = []
     steps, next_log = 0, every
     while (used := len(played) if unit == "episodes" else steps) < budget:
         env.reset(seed=eval_seed(ctx.spec.seed, len(played)))
         done, n, ret, info = False, 0, 0.0, dict[str, object]()
         while not done:
-            _, reward, terminated, truncated, info = env.step(int(rng.integers(classic.SPECS[family].n_actions)))
+            _, reward, terminated, truncated, info = env.step(int(rng.integers(n_actions)))
             n, ret, done = n + 1, ret + float(reward), terminated or truncated
-        played.append(classic.finished(info, n, ret))
+        played.append(finished(info, n, ret))
         steps += n
         used = len(played) if unit == "episodes" else steps
         if used >= min(next_log, budget):
-            ctx.log(episode=len(played), env_step=steps, **classic.summarise(family, played))
+            ctx.log(episode=len(played), env_step=steps, **summarise(played))
             next_log = (used // every + 1) * every
     env.close()
-    return {"episodes": len(played), "env_steps": steps, **classic.summarise(family, played)}
+    return {"episodes": len(played), "env_steps": steps, **summarise(played)}
+
+
+def play_mario(ctx: RunContext) -> dict:
+    """Uniformly random buttons (one of the 7 SIMPLE_MOVEMENT actions per agent step) on Mario."""
+    return play_random(ctx, mario.make_env(ctx.spec.reward), mario.N_ACTIONS, mario.finished, mario.summarise)
+
+
+def play_classic(ctx: RunContext) -> dict:
+    """Uniformly random actions on CartPole or MountainCar."""
+    family = ctx.spec.env
+    env = classic.make_env(family, ctx.spec.reward)
+    return play_random(ctx, env, classic.SPECS[family].n_actions, classic.finished, lambda e: classic.summarise(family, e))
 
 
 def _play(make: Callable[[RunContext], fetch.Controller]) -> Callable[[RunContext], dict]:
