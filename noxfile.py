@@ -19,7 +19,7 @@ EXPERIMENTS = tuple(sorted(p.stem for p in Path(__file__).parent.joinpath("harne
 
 
 def install(session: nox.Session) -> None:
-    session.install("-c", "constraints.txt", "-e", ".[dev,ray]")
+    session.install("-c", "constraints.txt", "-e", ".[dev,ray,export]")
 
 
 @nox.session(python=PYTHON)

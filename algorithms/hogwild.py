@@ -353,6 +353,7 @@ def hogwild(ctx: RunContext, problem: Problem[Any]) -> Iterator[tuple[int, int, 
 
         def get() -> tuple[str, int, int, Any]:
             while True:
+                ctx.tick(int(shared.counter.value))
                 try:
                     return shared.messages.get(timeout=POLL_S)
                 except queue.Empty:

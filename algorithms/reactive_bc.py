@@ -18,6 +18,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from algorithms import e2e_parts
 from harness.envs import fetch
 from harness.envs.fetch import Phase
 from harness.plugin import (
@@ -25,6 +26,7 @@ from harness.plugin import (
     Algorithm,
     InputError,
     RunContext,
+    added_field,
     eval_seed,
     input_file,
     load_checkpoint,
@@ -81,6 +83,24 @@ class BCConfig:
 
 
 @dataclass(frozen=True)
+class E2EConfig(BCConfig):
+    # The ablation's factors (docs/e2e-ablation.md), each at the baseline as the thesis describes it by
+    # default; a field at its default stays out of the run id, so runs stored before it existed keep theirs.
+    gripper: str = added_field("learned")  # learned: 4 outputs, gripper by MSE; scripted: x, y, z out, gripper from the tracker's phase
+    data: str = added_field(
+        "learner"
+    )  # who acts in training: learner, expert (its states labelled), dagger (expert w.p. 1 - episode/budget)
+    replay: bool = added_field(False)  # keep every labelled pair; each env step one minibatch update from all of them
+    batch: int = added_field(64)  # minibatch size with replay
+    phase_input: bool = added_field(False)  # the tracker's phase, one-hot, appended to the 28 inputs
+    normalise: bool = added_field(False)  # inputs standardised by their running mean and std over training
+    action_noise: float = added_field(0.0)  # Gaussian sigma on the learner's executed action in training (0: none)
+
+
+GRIPPERS, DATA = ("learned", "scripted"), ("learner", "expert", "dagger")
+
+
+@dataclass(frozen=True)
 class ReactiveConfig(BCConfig):
     # Stage budgets in training episodes (the author's README); a stage also ends at 100% success.
     approach_episodes: int = 2500
@@ -97,12 +117,26 @@ REACTIVE_BUDGET = _DEFAULTS.approach_episodes + _DEFAULTS.manipulate_episodes + 
 
 
 class ReactiveNet(nn.Module):
-    """28 -> hidden -> hidden (ELU) feature extractor with one linear head per behaviour (thesis 3.3.2)."""
+    """28 -> hidden -> hidden (ELU) feature extractor with one linear head per behaviour (thesis 3.3.2).
 
-    def __init__(self, heads: dict[str, int], hidden: int = 128) -> None:
+    Two of bc-e2e's ablation factors change its input: `phase_input` appends the tracker's phase
+    (one-hot, 4 more inputs) and `normalise` standardises the inputs by running statistics."""
+
+    def __init__(self, heads: dict[str, int], hidden: int = 128, phase_input: bool = False, normalise: bool = False) -> None:
         super().__init__()
-        self.features = nn.Sequential(nn.Linear(fetch.OBS_DIM, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU())
+        self.phase_input = phase_input
+        self.in_dim = in_dim = fetch.OBS_DIM + (len(e2e_parts.PHASES) if phase_input else 0)
+        self.features = nn.Sequential(nn.Linear(in_dim, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU())
         self.heads = nn.ModuleDict({name: nn.Linear(hidden, n) for name, n in heads.items()})
+        self.norm = e2e_parts.Normaliser(in_dim) if normalise else None
+
+    def raw_input(self, obs: dict, phase: Phase) -> np.ndarray:
+        """The input before standardising: the 28 values, and the phase one-hot with `phase_input`."""
+        x = fetch.policy_input(obs)
+        return np.concatenate([x, e2e_parts.phase_one_hot(phase)]) if self.phase_input else x
+
+    def standardise(self, x: torch.Tensor) -> torch.Tensor:
+        return x if self.norm is None else self.norm(x)
 
     def forward(self, x: torch.Tensor, head: str) -> torch.Tensor:
         # The layers' own ops, called directly: the same maths as self.heads[head](self.features(x)),
@@ -115,8 +149,21 @@ class ReactiveNet(nn.Module):
         return F.linear(h, out.weight, out.bias)
 
 
-def head_sizes(schedule: Schedule) -> dict[str, int]:
-    return {E2E: fetch.ACTION_DIM} if schedule.stages == (E2E,) else {s: 3 for s in schedule.stages}
+def head_sizes(schedule: Schedule, config: BCConfig | None = None) -> dict[str, int]:
+    if schedule.stages == (E2E,):
+        return {E2E: 3 if getattr(config, "gripper", "learned") == "scripted" else fetch.ACTION_DIM}
+    return {s: 3 for s in schedule.stages}
+
+
+def head_width(net: ReactiveNet, head: str = E2E) -> int:
+    out: nn.Linear = net.heads[head]  # type: ignore[assignment]
+    return out.out_features
+
+
+def make_net(schedule: Schedule, config: BCConfig) -> ReactiveNet:
+    """The network a config asks for (bc-e2e's factors change its outputs and inputs)."""
+    phase_input, normalise = getattr(config, "phase_input", False), getattr(config, "normalise", False)
+    return ReactiveNet(head_sizes(schedule, config), config.hidden, phase_input, normalise)
 
 
 def label(stage: str, phase: Phase, obs: dict) -> np.ndarray:
@@ -153,6 +200,8 @@ class LearnedController:
         self.net = net
         self.heads = {BEHAVIOURS[h]: h for h in heads if h != E2E}
         self.e2e = E2E in heads
+        # bc-e2e with the scripted gripper has three outputs: the gripper comes from the phase, as for the others
+        self.whole_action = self.e2e and head_width(net) == fetch.ACTION_DIM
         self.tracker = fetch.PhaseTracker()
 
     def reset(self, obs: dict) -> None:
@@ -166,21 +215,34 @@ class LearnedController:
         if not (self.e2e or phase in self.heads):
             return to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)
         with torch.inference_mode():
-            out = self.net(torch.from_numpy(fetch.policy_input(obs)), E2E if self.e2e else self.heads[phase]).numpy()
-        return to_action(phase, out, self.e2e)
+            x = self.net.standardise(torch.from_numpy(self.net.raw_input(obs, phase)))
+            out = self.net(x, E2E if self.e2e else self.heads[phase]).numpy()
+        return to_action(phase, out, self.whole_action)
 
 
-def evaluate(env: Any, net: ReactiveNet, heads: tuple[str, ...], seed: int, episodes: int, record: Recorder | None = None) -> float:
+def evaluate(
+    env: Any,
+    net: ReactiveNet,
+    heads: tuple[str, ...],
+    seed: int,
+    episodes: int,
+    record: Recorder | None = None,
+    ended: list[tuple[bool, Phase]] | None = None,
+) -> float:
     """Success rate of the controller with `heads` learned, on the run's evaluation seeds.
 
     `record(j)` gives the recorder for evaluation episode j (ctx.rollout): the recorded rollouts are
-    these same evaluation episodes, so recording adds no episode and draws from no RNG.
+    these same evaluation episodes, so recording adds no episode and draws from no RNG. `ended`, if
+    given, gets each episode's (success, the tracker's phase at its last decision).
     """
     controller = LearnedController(net, heads)
     successes = 0
     for j in range(episodes):
         with record(j) if record is not None else NULL_ROLLOUT as rec:
-            successes += fetch.rollout(env, controller, eval_seed(seed, j), record=rec).success
+            won = fetch.rollout(env, controller, eval_seed(seed, j), record=rec).success
+        successes += won
+        if ended is not None:
+            ended.append((won, controller.tracker.phase))
     return successes / episodes
 
 
@@ -219,6 +281,54 @@ def train_episode(
     return steps, learned, loss_sum
 
 
+def train_e2e_episode(
+    env: Any, net: ReactiveNet, opt: torch.optim.Optimizer, config: E2EConfig, seed: int, beta: float, stats: Any, replay: Any
+) -> tuple[int, int, float]:
+    """One training episode of bc-e2e over the whole task: every step labelled by the expert and one
+    Adam update, on that state alone (online, the default) or on a minibatch from `replay`. Who acts
+    follows `config.data` (the learner; the expert; the expert with probability `beta`), the learner's
+    action with `config.action_noise`. `stats` (PhaseStats) counts phases and gripper agreement.
+    Returns (env steps, learned steps, summed loss); with every factor at its default it is exactly
+    train_episode's e2e stage."""
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)  # drawn from only by dagger, noise and replay
+    tracker = fetch.PhaseTracker()
+    scripted = config.gripper == "scripted"
+    steps, loss_sum, done = 0, 0.0, False
+    while not done:
+        phase = tracker.update(obs)
+        raw = net.raw_input(obs, phase)
+        target = label(E2E, phase, obs)[:3] if scripted else label(E2E, phase, obs)
+        if net.norm is not None:
+            net.norm.observe(raw)
+        x = net.standardise(torch.from_numpy(raw))
+        if replay is None:
+            out = net(x, E2E)
+            loss = nn.functional.mse_loss(out, torch.from_numpy(target))
+            mine = out.detach().numpy()
+        else:
+            with torch.no_grad():
+                mine = net(x, E2E).numpy()
+            replay.add(raw, target)
+            xb, yb = replay.sample(rng, config.batch)
+            loss = nn.functional.mse_loss(net(net.standardise(xb), E2E), yb)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        loss_sum += loss.item()
+        stats.add(phase, mine, target)
+        if config.data == "expert" or (config.data == "dagger" and rng.random() < beta):
+            action = to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)
+        else:
+            if config.action_noise > 0:
+                mine = mine + rng.normal(0.0, config.action_noise, size=mine.shape).astype(np.float32)
+            action = to_action(phase, mine, not scripted)
+        obs, _, terminated, truncated, _ = env.step(action)
+        steps += 1
+        done = terminated or truncated
+    return steps, steps, loss_sum
+
+
 def stage_budgets(config: BCConfig, schedule: Schedule, total: int) -> dict[str, int]:
     if schedule.stages == (E2E,):
         return {E2E: total}
@@ -240,7 +350,7 @@ def check_checkpoint(name: str, config: BCConfig, ckpt: dict[str, Any], path: st
     """A checkpoint fits this run only if it is this algorithm's, with this network's shapes."""
     if ckpt["algorithm"] != name:
         raise InputError(f"checkpoint {path} is from {ckpt['algorithm']}, not {name}")
-    expected = ReactiveNet(head_sizes(SCHEDULES[name]), config.hidden).state_dict()
+    expected = make_net(SCHEDULES[name], config).state_dict()
     got = ckpt["model"]
     if set(got) != set(expected) or any(tuple(got[k].shape) != tuple(v.shape) for k, v in expected.items()):
         raise InputError(f"checkpoint {path} has another network shape than {name} with hidden={config.hidden}")
@@ -260,6 +370,11 @@ def make_validate(name: str):
         for s in schedule.stages:
             if s != E2E and getattr(config, f"{s}_episodes") <= 0:
                 raise InputError(f"{s}_episodes of {name} must be positive")
+        if isinstance(config, E2EConfig):
+            if config.gripper not in GRIPPERS or config.data not in DATA:
+                raise InputError(f"{name}: gripper is one of {', '.join(GRIPPERS)} and data one of {', '.join(DATA)}")
+            if config.batch <= 0 or config.action_noise < 0:
+                raise InputError(f"{name}: batch must be positive and action_noise at least 0")
         if config.init_from:
             check_checkpoint(name, config, load_stage_checkpoint(config.init_from), config.init_from)
 
@@ -308,18 +423,29 @@ def make_train(name: str):
     def train(ctx: RunContext) -> dict[str, Any]:
         spec, config = ctx.spec, ctx.config
         torch.manual_seed(spec.seed)
-        net = ReactiveNet(head_sizes(schedule), config.hidden)
+        net = make_net(schedule, config)
         p, optimizer_state = start(ctx, name, net)
         env = fetch.make_env(spec.reward)
         budgets = stage_budgets(config, schedule, ctx.budget)
+        e2e = isinstance(config, E2EConfig)
+        stats = e2e_parts.PhaseStats()  # bc-e2e's training diagnostics since the last evaluation point
+        replay = None
+        if e2e and config.replay:
+            saved = ctx.resume.get("replay") if ctx.resume is not None else None
+            replay = e2e_parts.Replay.from_state(saved) if saved else e2e_parts.Replay(net.in_dim, head_width(net))
 
         def point(stage: str, heads: tuple[str, ...], loss: float | None) -> float:
+            nonlocal stats
+
             def record(j: int) -> Any:
                 note = f"stage {stage}, learned heads acting: {', '.join(heads)}, eval seed {eval_seed(spec.seed, j)}"
                 return ctx.rollout(j, episode=p.episodes, env_step=p.env_steps, note=note)
 
-            success = evaluate(env, net, heads, spec.seed, ctx.eval_episodes, record)
-            ctx.log(episode=p.episodes, env_step=p.env_steps, stage=stage, success_rate=success, train_mse=loss)
+            ended: list[tuple[bool, Phase]] = []
+            success = evaluate(env, net, heads, spec.seed, ctx.eval_episodes, record, ended)
+            diagnostics = {**e2e_parts.failed_phases(ended), **stats.figures(config.gripper == "learned")} if e2e else {}
+            stats = e2e_parts.PhaseStats()
+            ctx.log(episode=p.episodes, env_step=p.env_steps, stage=stage, success_rate=success, train_mse=loss, **diagnostics)
             return success
 
         def save(opt: torch.optim.Optimizer | None, files: tuple[str, ...] = ()) -> None:
@@ -331,6 +457,7 @@ def make_train(name: str):
                 state
                 | {"progress": dataclasses.asdict(p), "torch_rng": torch.get_rng_state()}
                 | ({"optimizer": opt.state_dict()} if opt else {})
+                | ({"replay": replay.state()} if replay is not None else {})
             )
 
         if ctx.resume is None and p.todo and not p.stages_done:
@@ -346,9 +473,15 @@ def make_train(name: str):
                 opt.load_state_dict(optimizer_state)
                 optimizer_state = None
             while p.used < budgets[stage] and p.episodes < ctx.budget and p.success != 1.0:
-                steps, learned, loss_sum = train_episode(env, net, opt, stage, acting, train_seed(spec.seed, p.episodes))
+                seed = train_seed(spec.seed, p.episodes)
+                if e2e:
+                    beta = 1.0 - p.episodes / ctx.budget  # dagger: the expert's share of the actions, 1 -> 0
+                    steps, learned, loss_sum = train_e2e_episode(env, net, opt, config, seed, beta, stats, replay)
+                else:
+                    steps, learned, loss_sum = train_episode(env, net, opt, stage, acting, seed)
                 p.used, p.episodes, p.env_steps = p.used + 1, p.episodes + 1, p.env_steps + steps
                 p.losses, p.labelled = p.losses + loss_sum, p.labelled + learned
+                ctx.tick(p.episodes)
                 if p.used % ctx.eval_every == 0 or p.used == budgets[stage] or p.episodes == ctx.budget:
                     p.success = point(stage, acting, p.losses / p.labelled if p.labelled else None)
                     p.losses, p.labelled = 0.0, 0
@@ -379,7 +512,7 @@ def _algorithm(name: str, description: str) -> Algorithm:
     return Algorithm(
         name=name,
         envs=FETCH,
-        config=ReactiveConfig if reactive else BCConfig,
+        config=ReactiveConfig if reactive else E2EConfig,
         train=make_train(name),
         budget_units=("episodes",),
         default_budget=REACTIVE_BUDGET if reactive else 20000,  # e2e: the thesis's 20000 episodes

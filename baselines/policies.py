@@ -48,6 +48,7 @@ def play(ctx: RunContext, controller: fetch.Controller) -> dict:
         successes += ep.success
         total_return += ep.ret
         used = episodes if unit == "episodes" else steps
+        ctx.tick(used)
         if used >= min(next_log, budget):
             ctx.log(episode=episodes, env_step=steps, success_rate=successes / episodes, return_mean=total_return / episodes)
             next_log = (used // every + 1) * every
@@ -73,6 +74,7 @@ def play_random(ctx: RunContext, env: Any, n_actions: int, finished: Callable, s
         played.append(finished(info, n, ret))
         steps += n
         used = len(played) if unit == "episodes" else steps
+        ctx.tick(used)
         if used >= min(next_log, budget):
             ctx.log(episode=len(played), env_step=steps, **summarise(played))
             next_log = (used // every + 1) * every

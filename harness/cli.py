@@ -22,6 +22,7 @@ from harness import registry, runner
 from harness.atomic import atomic_write_text
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
+from harness.export import FORMATS
 from harness.resolve import resolve
 from harness.spec import MAX_SEED, RunSpec, builtin_experiments, load_experiment, parse_sets
 from harness.store import Store
@@ -110,6 +111,12 @@ def build_parser() -> Parser:
         "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="record_rollouts=N, record_every=K, record=false"
     )
     p.add_argument("--no-report", action="store_true", help="do not rebuild the experiment's report afterwards")
+    p.add_argument(
+        "--compare-with",
+        type=folder,
+        metavar="DIR",
+        help="afterwards, set the sweep's runs against the same runs in another store (e.g. the committed ./results)",
+    )
 
     p = sub.add_parser("report", help="tables, figures and the thesis comparison from the stored runs")
     p.add_argument("experiment", nargs="?", help="a built-in experiment name or a path to an experiment .toml (default: every one stored)")
@@ -129,6 +136,14 @@ def build_parser() -> Parser:
     p.add_argument("--profile", help="only this profile's runs of the experiment (default: every profile's runs in the store)")
     p.add_argument("--seeds", type=positive_int, help="the experiment's runs for this many seeds (default: its own)")
     p.add_argument("--no-spawn", action="store_true", help="print the recordings' paths instead of opening the viewer")
+
+    p = sub.add_parser("export", help="export a run's or an experiment's metrics to TensorBoard event files or an MLflow file store")
+    p.add_argument("target", metavar="RUN_ID|EXPERIMENT")
+    p.add_argument("--to", required=True, choices=FORMATS)
+    p.add_argument("--out", type=folder, help="the export folder (default: exports/TARGET/FORMAT; a run exported again is replaced)")
+    p.add_argument("--results", type=folder, default="results")
+    p.add_argument("--profile", help="only this profile's runs of the experiment (default: every profile's runs in the store)")
+    p.add_argument("--seeds", type=positive_int, help="the experiment's runs for this many seeds (default: its own)")
     return parser
 
 
@@ -232,6 +247,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     reg = registry.load()
     exp = load_experiment(args.experiment)
     profile = args.profile or exp.default_profile
+    if args.compare_with and Path(args.compare_with).resolve() == Path(args.results).resolve():
+        raise InputError("--compare-with names the store the sweep writes to; give another results folder (e.g. the committed ./results)")
     if args.address and args.executor != "ray":
         raise InputError("--address names a Ray cluster: give it with --executor ray")
     cores = max(os.cpu_count() or 1, 2)
@@ -271,7 +288,18 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             print(f"note: no report: {exc}", file=sys.stderr)
         else:
             show_report(exp.name, verdicts, store)
-    return 1 if count["failed"] else 0
+    agree = True
+    if args.compare_with:
+        from harness import compare
+
+        try:
+            check = compare.check_runs(Path(args.compare_with), store.root, exp, {o.run_id for o in outcomes if o.status != "failed"})
+        except InputError as exc:
+            print(f"note: no comparison: {exc}", file=sys.stderr)
+        else:
+            print("\n".join(check.lines))
+            agree = check.agree
+    return 1 if count["failed"] or not agree else 0
 
 
 def show_report(name: str, verdicts: list[Any], store: Store) -> None:
@@ -317,9 +345,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 1 if moved else 0
 
 
-def experiment_runs(name: str, store: Store, profile: str | None, seeds: int | None) -> list[str] | None:
+def experiment_runs(name: str, store: Store, profile: str | None, seeds: int | None) -> dict[str, list[str]] | None:
     """The run ids of an experiment's specs that the store holds (every profile unless one is
-    named), or None if `name` is no experiment."""
+    named), each with the profiles that name it, or None if `name` is no experiment."""
     try:
         exp = load_experiment(name)
     except InputError:
@@ -327,14 +355,24 @@ def experiment_runs(name: str, store: Store, profile: str | None, seeds: int | N
             raise
         return None
     reg = registry.load()
-    ids: dict[str, None] = {}
+    ids: dict[str, list[str]] = {}
     for prof in [profile] if profile else list(exp.profiles):
         for spec in exp.runs(prof, seeds):
-            ids[runner.run_id(resolve(spec, reg)[0])] = None
-    found = [rid for rid in ids if store.run_dir(rid).is_dir()]
+            ids.setdefault(runner.run_id(resolve(spec, reg)[0]), []).append(prof)
+    found = {rid: profiles for rid, profiles in ids.items() if store.run_dir(rid).is_dir()}
     if not found:
         raise InputError(f"experiment {exp.name} has no runs in {store.runs}; run `rrlbench reproduce {name}` first")
     return found
+
+
+def target_runs(target: str, store: Store, profile: str | None, seeds: int | None) -> tuple[bool, dict[str, list[str]]]:
+    """(whether `target` is a run id, the run ids it names with their profiles): a run folder of
+    the store, else an experiment's runs in it."""
+    is_run = store.runs.is_dir() and Path(target).name == target and not target.startswith(".") and (store.runs / target).is_dir()
+    runs = {target: []} if is_run else experiment_runs(target, store, profile, seeds)
+    if runs is None:
+        raise InputError(f"no run or experiment named {target!r} in {store.runs} (known experiments: {', '.join(builtin_experiments())})")
+    return is_run, runs
 
 
 def viewer_command() -> list[str]:
@@ -351,10 +389,7 @@ def viewer_command() -> list[str]:
 def cmd_view(args: argparse.Namespace) -> int:
     store = Store(args.results)
     target = args.target
-    is_run = store.runs.is_dir() and Path(target).name == target and not target.startswith(".") and (store.runs / target).is_dir()
-    runs = [target] if is_run else experiment_runs(target, store, args.profile, args.seeds)
-    if runs is None:
-        raise InputError(f"no run or experiment named {target!r} in {store.runs} (known experiments: {', '.join(builtin_experiments())})")
+    is_run, runs = target_runs(target, store, args.profile, args.seeds)
     files = {rid: recording_files(store.run_dir(rid)) for rid in runs}
     missing = [rid for rid, f in files.items() if not f]
     if len(missing) == len(runs):
@@ -375,7 +410,40 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "reproduce": cmd_reproduce, "report": cmd_report, "compare": cmd_compare, "view": cmd_view}
+def cmd_export(args: argparse.Namespace) -> int:
+    from harness import export
+
+    store = Store(args.results)
+    is_run, runs = target_runs(args.target, store, args.profile, args.seeds)
+    name = args.target if is_run else load_experiment(args.target).name
+    complete = []
+    for rid in runs:
+        summary, problem = store.verify(rid)
+        if summary is not None:
+            complete.append(rid)
+        elif is_run:
+            raise InputError(f"run {rid} cannot be exported: {problem or 'it is not complete'}")
+        else:
+            print(f"note: {rid}: not exported ({problem or 'not complete'})", file=sys.stderr)
+    if not complete:
+        raise InputError(f"none of the {len(runs)} runs of {name} in {store.runs} is complete; nothing to export")
+    out = Path(args.out) if args.out else Path("exports") / name / args.to
+    experiment = export.SINGLE_RUNS if is_run else name
+    export.export([store.run_dir(rid) for rid in complete], args.to, out, experiment, runs)
+    where = f"TensorBoard event files in {out}" if args.to == "tensorboard" else f"MLflow experiment {experiment} in {out}"
+    print(f"exported {len(complete)} run(s) of {name}: {where}; open with: {export.open_command(args.to, out)}")
+    return 0
+
+
+COMMANDS = {
+    "list": cmd_list,
+    "run": cmd_run,
+    "reproduce": cmd_reproduce,
+    "report": cmd_report,
+    "compare": cmd_compare,
+    "view": cmd_view,
+    "export": cmd_export,
+}
 
 
 def _terminate(signum: int, frame: Any) -> None:

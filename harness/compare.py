@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import defaultdict
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeGuard
@@ -22,7 +23,7 @@ from harness.envs import FAMILIES
 from harness.errors import InputError
 from harness.results import Run, metric_bounds, stored_runs
 from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
-from harness.stats import mean_ci
+from harness.stats import mean_ci, welch
 from harness.store import CHECKSUMS
 from harness.tables import format_cell, to_csv, to_markdown
 
@@ -95,9 +96,9 @@ def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> l
     """One row per headline figure of a matched pair (and, for exact algorithms, one for metrics.csv)."""
     exact = base.cell[0] not in tol.approximate
     other_cpu = exact and _cpu(base) != _cpu(cand)
-    if other_cpu:  # bit-identity cannot be expected: judge with the experiment's other_cpu tolerance
+    if other_cpu:  # bit-identity cannot be expected: judge with the metric's tolerance, else other_cpu
         exact = False
-        tol = dataclasses.replace(tol, metrics={}, default=tol.other_cpu)
+        tol = dataclasses.replace(tol, default=tol.other_cpu)
     same_spec = base.run_id == cand.run_id
     bf, cf = _figures(base, tol.ignore), _figures(cand, tol.ignore)
     identical = bf == cf and _metrics_table(base, tol.ignore).equals(_metrics_table(cand, tol.ignore))
@@ -116,6 +117,7 @@ def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> l
         cpus = (_cpu(base) or "not recorded", _cpu(cand) or "not recorded")
         note = f"made on another CPU ({cpus[0]} against {cpus[1]}): compared within tolerances.other_cpu"
     common = {
+        "candidate_run": cand.run_id, "other_cpu": other_cpu,
         "algorithm": base.cell[0], "env": base.cell[1], "reward": base.cell[2], "seed": base.spec["seed"],
         "budget_unit": base.budget[0], "budget": base.budget[1], "same_spec": "yes" if same_spec else "no",
         "bit_identical": ("yes" if identical else "no") if expect_identical else "", "note": note,
@@ -242,3 +244,75 @@ def write_tables(result: Comparison, folder: Path, name: str) -> list[Path]:
     atomic_write_text(paths[0], to_csv(result.rows, COLUMNS))
     atomic_write_text(paths[1], to_markdown(result.rows, COLUMNS))
     return paths
+
+
+@dataclass(frozen=True)
+class Check:
+    """A sweep's runs against a reference store's (the committed one): lines to print, and whether they agree."""
+
+    lines: list[str]
+    agree: bool
+
+
+def check_runs(baseline: Path, candidate: Path, experiment: Experiment, run_ids: Collection[str]) -> Check:
+    """The candidate store's runs `run_ids` (one sweep's) against the baseline store's runs of the same specs.
+
+    Per cell: how many runs are bit-identical (same spec, package versions and CPU kind: an exact
+    algorithm must be), and how many are within the experiment's tolerances (runs made on another
+    CPU, or approximate algorithms). Where a cell is not bit-identical throughout, its mean here is
+    also set against the baseline's by Welch's 95% interval of the difference, the test that fits a
+    learner whose single runs diverge on another CPU. They agree when every exact same-CPU run is
+    bit-identical and no cell's difference of means excludes 0.
+    """
+    from scipy import stats
+
+    result = compare(baseline, candidate, experiment)
+    rows = [r for r in result.rows if r.get("candidate_run") in run_ids]
+    if not rows:
+        raise InputError(f"{baseline} holds none of this sweep's runs to compare with")
+    base_runs = [r for r in stored_runs(baseline) if r.status == "complete" and _in_experiment(experiment, r)]
+    cand_runs = {r.run_id: r for r in stored_runs(candidate) if r.run_id in run_ids}
+    cpus = {(_cpu(b), _cpu(c)) for b in base_runs for c in cand_runs.values() if b.cell == c.cell}
+    lines, agree = [], True
+    cells = dict.fromkeys((r["algorithm"], r["env"], r["reward"]) for r in rows)
+    for cell in cells:
+        mine = [r for r in rows if (r["algorithm"], r["env"], r["reward"]) == cell]
+        runs = {r["candidate_run"] for r in mine}
+        whole = {r["candidate_run"]: r for r in mine if r["metric"] == "all figures and metrics.csv"}
+        identical = sum(r["verdict"] == "same" for r in whole.values())
+        metric = FAMILIES[cell[1]].headline[0] if cell[1] in FAMILIES else mine[0]["metric"]
+        judged = [r for r in mine if r["metric"] == metric]
+        tally: dict[str, int] = defaultdict(int)
+        for r in judged:
+            tally[r["verdict"]] += 1
+        name = "/".join(cell)
+        if whole and identical == len(runs):
+            lines.append(f"  {name}: {len(runs)} runs, all bit-identical")
+            continue
+        exact_same_cpu = [r for r in whole.values() if not r["other_cpu"] and r["bit_identical"] == "yes"]
+        changed = [r for r in whole.values() if r["bit_identical"] == "no" and not r["other_cpu"]]
+        agree = agree and not changed
+        said = ", ".join(f"{n} {v}" for v, n in sorted(tally.items()))
+        line = f"  {name}: {len(runs)} runs, {metric}: {said}" + (f" ({len(exact_same_cpu)} bit-identical)" if exact_same_cpu else "")
+        here = [float(cand_runs[rid].summary[metric]) for rid in runs if rid in cand_runs and _numeric(cand_runs[rid].summary.get(metric))]
+        there = [float(b.summary[metric]) for b in base_runs if b.cell == cell and _numeric(b.summary.get(metric))]
+        if len(here) >= 2 and len(there) >= 2:
+            diff, se, df = welch(here, there)
+            half = 0.0 if se == 0 else float(stats.t.ppf(0.975, df)) * se
+            inside = diff - half <= 0 <= diff + half
+            agree = agree and inside
+            line += (
+                f"; mean here {sum(here) / len(here):.4g} (n={len(here)}), there {sum(there) / len(there):.4g} (n={len(there)}),"
+                f" difference [{diff - half:.4g}, {diff + half:.4g}] {'holds' if inside else 'EXCLUDES'} 0"
+            )
+        lines.append(line)
+    kinds = {"same CPU kind" if a == b else "another CPU kind" for a, b in cpus}
+    where = ", ".join(sorted(kinds)) or "no CPU recorded"
+    cpu_names = sorted({c for pair in cpus for c in pair if c})
+    head = f"against {baseline} ({where}: {'; '.join(cpu_names)}):"
+    tail = (
+        "agrees: bit-identical on the same CPU kind, within tolerances and intervals elsewhere"
+        if agree
+        else "DIFFERS: see the lines above (`rrlbench compare` gives the table)"
+    )
+    return Check([head, *lines, tail], agree)

@@ -120,7 +120,7 @@ def _draw(ax: Any, runs: list[Run], layout: FigureLayout, label: str, colour: st
 
 
 def write_figures(er: ExperimentRuns, folder: Path, measures: dict[tuple[str, str], str] | None = None) -> list[Path]:
-    """The experiment's learning curves and performance profile (PNG, Agg backend); `measures`: the
+    """The experiment's learning curves and performance profile (PNG and SVG, Agg backend); `measures`: the
     metric each (algorithm, reward) cell's claims judge it on, where that is not the family's own."""
     paths = [_write_curves(er, folder)]
     profile = _write_profile(er, folder, measures or {})
@@ -128,10 +128,14 @@ def write_figures(er: ExperimentRuns, folder: Path, measures: dict[tuple[str, st
 
 
 def _save(fig: Any, path: Path) -> Path:
+    """The figure as PNG at `path` and as SVG beside it (same name, .svg); returns the PNG's path.
+    The SVG carries no date and fixed element ids, so the same runs give the same file."""
     import matplotlib.pyplot as plt
 
     try:
         atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110))  # the temporary name ends in .png: savefig writes PNG
+        with plt.rc_context({"svg.hashsalt": "rrlbench", "svg.fonttype": "none"}):
+            atomic_write(path.with_suffix(".svg"), lambda tmp: fig.savefig(tmp, metadata={"Date": None}))
     finally:
         plt.close(fig)
     return path

@@ -17,13 +17,14 @@ from harness.errors import InputError
 from harness.lifetime import exit_with_parent
 from harness.spec import RunSpec
 from harness.store import CHECKPOINT
-from harness.telemetry import NULL_ROLLOUT, MetricsLog, NullRollout, Recording, Rollout
+from harness.telemetry import NULL_ROLLOUT, MetricsLog, NullRollout, ProgressFile, Recording, Rollout
 
 __all__ = [
     "CHECKPOINT",
     "NULL_ROLLOUT",
     "Algorithm",
     "Dependency",
+    "added_field",
     "InputError",
     "RunContext",
     "RunSpec",
@@ -95,6 +96,12 @@ class RunContext:
     resume: dict[str, Any] | None = None  # this run's last checkpoint, when an unfinished run continues
     recording: Recording | None = None  # the run's recording.rrd (None: recording off)
     needs: dict[str, Dependency] = field(default_factory=dict)  # the finished runs `Algorithm.needs` named
+    progress: ProgressFile | None = None  # the run's progress.json, for the sweep's live display
+
+    def tick(self, done: int) -> None:
+        """Report `done` budget units (episodes or steps) so far; cheap to call every episode."""
+        if self.progress is not None:
+            self.progress.update(done)
 
     @property
     def budget(self) -> int:
@@ -120,6 +127,8 @@ class RunContext:
         self.metrics.log(row)
         if self.recording is not None:
             self.recording.row(self.metrics.rows[-1])
+        if self.progress is not None:
+            self.progress.row(self.metrics.rows[-1])
 
     def rollout(self, index: int, *, episode: int, env_step: int, note: str = "") -> Rollout | NullRollout:
         """A recorder for evaluation episode `index` of the evaluation point in progress (the one the
@@ -168,6 +177,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 INPUT_FILE = "input_file"  # dataclass field metadata: this config key names a file the run reads
+ADDED = "added"  # dataclass field metadata: a field added after runs were stored (see `added_field`)
+
+
+def added_field(default: Any) -> Any:
+    """A config field added to an algorithm after runs of it were stored: while it is at `default`,
+    it is left out of the resolved spec and so of the run id, and the stored runs keep theirs (a
+    stored run's spec lacks the key, and reads it back as the default)."""
+    return field(default=default, metadata={ADDED: True})
 
 
 def input_file(help_default: str = "") -> Any:

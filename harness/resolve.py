@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import InputError
-from harness.plugin import INPUT_FILE, Algorithm
+from harness.plugin import ADDED, INPUT_FILE, Algorithm
 from harness.registry import Registry
 from harness.spec import MAX_BUDGET, MAX_SEED, RunSpec, coerce, positive, run_id
 from harness.store import CHECKPOINT, file_sha256
@@ -82,10 +82,21 @@ def resolve(spec: RunSpec, registry: Registry) -> tuple[RunSpec, Any]:
         steps=budget if unit == "steps" else None,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
-        config=dataclasses.asdict(config),
+        config=spec_config(config),
         inputs=inputs,
+        variant=spec.variant,
     )
     return resolved, config
+
+
+def spec_config(config: Any) -> dict[str, Any]:
+    """A config as its resolved spec holds it: every field, but those added later (`plugin.added_field`)
+    only when set away from their default, so that runs stored before they existed keep their ids."""
+    out = dataclasses.asdict(config)
+    for f in dataclasses.fields(config):
+        if f.metadata.get(ADDED) and out[f.name] == f.default:
+            del out[f.name]
+    return out
 
 
 MAX_INPUT_BYTES = 4 << 30  # a file a config names: larger than this is not a checkpoint of ours

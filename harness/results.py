@@ -6,6 +6,7 @@ verifies), failed, damaged, unfinished, or missing (expected by the experiment, 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,10 +32,13 @@ class Run:
     provenance: dict[str, Any] = field(default_factory=dict)
     error: str = ""
     folder: Path | None = None
+    variant: str = ""  # the experiment's grid variant it belongs to (RunSpec.variant), where it has variants
 
     @property
     def cell(self) -> tuple[str, str, str]:
-        return self.spec["algorithm"], self.spec["env"], self.spec["reward"]
+        """(label, env, reward): the label is the algorithm, or `algorithm:variant` for a grid variant."""
+        algorithm = self.spec["algorithm"]
+        return f"{algorithm}:{self.variant}" if self.variant else algorithm, self.spec["env"], self.spec["reward"]
 
     @property
     def budget(self) -> tuple[str, int | None]:
@@ -150,7 +154,11 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
         if name not in exp.profiles:
             raise InputError(f"experiment {exp.name} has no profile {name!r}; profiles: {', '.join(exp.profiles)}")
         expected = _expected(exp, name, reg)
-        found = [r for r in runs if any(_matches(t, res, r.spec, r.run_id) for t, res in expected)]
+        found = []
+        for r in runs:
+            template = next((t for t, res in expected if _matches(t, res, r.spec, r.run_id)), None)
+            if template is not None:
+                found.append(dataclasses.replace(r, variant=template.variant) if template.variant else r)
         if best is None or len(found) > best[0]:
             best = (len(found), name, expected, found)
     assert best is not None
@@ -162,7 +170,7 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
     n_seeds = max(exp.seeds, 1 + max(r.spec["seed"] for r in found))
     complete: list[Run] = []
     for template, resolved in expected:
-        cell = (template.algorithm, template.env, template.reward)
+        cell = (template.label, template.env, template.reward)
         for seed in range(n_seeds):
             if (cell, seed) in by_key:
                 complete.append(by_key[(cell, seed)])
@@ -170,9 +178,9 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
             base = resolved.to_dict() if resolved else template.to_dict()
             spec = {**base, "seed": seed}
             rid = run_id(RunSpec(**spec)) if resolved else f"{cell_prefix(template.algorithm, template.env, template.reward)}{seed}_?"
-            complete.append(Run(rid, spec, "missing"))
+            complete.append(Run(rid, spec, "missing", variant=template.variant))
     matched_by = "run id" if all(res is not None for _, res in expected) else "settings"
-    cells = list(dict.fromkeys((t.algorithm, t.env, t.reward) for t, _ in expected))
+    cells = list(dict.fromkeys((t.label, t.env, t.reward) for t, _ in expected))
     return ExperimentRuns(exp, name, complete, matched_by, cells)
 
 

@@ -19,17 +19,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from harness import pool, registry
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
 from harness.plugin import Dependency, RunContext
+from harness.progress import SweepDisplay
 from harness.provenance import provenance
 from harness.resolve import dependencies, needs, resolve_config
 from harness.spec import RunSpec, run_id
-from harness.store import CHECKPOINT, CHECKSUMS, METRICS, REBUILT, Store
-from harness.telemetry import MetricsLog, NonFinite, Recording, RecordOptions
+from harness.store import CHECKPOINT, CHECKSUMS, METRICS, PROGRESS, REBUILT, Store
+from harness.telemetry import MetricsLog, NonFinite, ProgressFile, Recording, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
 EXECUTORS = ("local", "ray")
@@ -96,8 +95,19 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     store.begin(rid, doc, resume=resume is not None)
     metrics = metrics or MetricsLog(folder / METRICS)
     recording = Recording(folder, rid, spec.env, record, frame, algo.rollout_states) if record.record else None
+    unit, total = spec.budget
+    at = int(float(metrics.rows[-1].get("episode" if unit == "episodes" else "env_step") or 0)) if metrics.rows else 0
+    progress = ProgressFile(folder / PROGRESS, unit, int(total or 0), FAMILIES[spec.env].headline[0], at)
     ctx = RunContext(
-        spec=spec, config=config, run_dir=folder, metrics=metrics, device=device, resume=resume, recording=recording, needs=provided
+        spec=spec,
+        config=config,
+        run_dir=folder,
+        metrics=metrics,
+        device=device,
+        resume=resume,
+        recording=recording,
+        needs=provided,
+        progress=progress,
     )
     error, trace, figures = "", "", {}
     try:
@@ -189,6 +199,34 @@ def _local(
             yield Outcome(rid, specs[rid], "failed", error=str(done.value))
 
 
+# A run whose Ray worker or node died (not one that raised) is tried again up to this many times. That is
+# safe: a run is idempotent and resumable (execute skips a finished run, resumes a checkpointed one and
+# starts any other afresh), so a retry redoes at most the part since the last checkpoint.
+RAY_RETRIES = 2
+# What does not go to a cluster with the project's code: gitignore patterns from the project folder
+# ("/x" is that folder's x; no trailing "/", so Ray skips a directory without walking into it).
+RAY_EXCLUDES = (
+    *("/.git", "/.venv", "/.nox", "/.bench", "/.benchmarks", "/.mypy_cache", "/.ruff_cache", "/.pytest_cache", "/.ci"),
+    *("/build", "/dist", "/results", "/exports", "/rebuilt", "/docs"),
+    *("__pycache__", "*.egg-info", "*.rrd", "*.pt", "*.png", "MUJOCO_LOG.TXT", ".rrlbench.lock"),
+)
+
+
+def _ray_runtime_env(root: str) -> dict[str, Any]:
+    """The project's code for the tasks of a cluster (`working_dir`: unpacked on each node, first on the
+    tasks' sys.path, so they import it rather than a node's own copy); nothing when harness/ is not in a
+    source checkout (an installed package: every node has its own)."""
+    import harness
+
+    source = Path(harness.__file__).resolve().parent.parent
+    if not (source / "pyproject.toml").is_file():
+        return {}
+    excludes = list(RAY_EXCLUDES)
+    if Path(root).is_relative_to(source) and Path(root) != source:  # --results inside the checkout
+        excludes.append("/" + Path(root).relative_to(source).as_posix())
+    return {"working_dir": str(source), "excludes": excludes}
+
+
 def _ray(
     todo: list[tuple[str, RunSpec]],
     root: str,
@@ -199,7 +237,10 @@ def _ray(
     task: Task = execute,
     keep: bool = False,
 ) -> Iterator[Outcome]:
-    """Runs as Ray tasks; a local instance started here is shut down at the end unless `keep`."""
+    """Runs as Ray tasks; a local instance started here is shut down at the end unless `keep`.
+
+    A cluster (`address`) gets the project's code with the sweep (`_ray_runtime_env`); a new local
+    instance runs the code as it is on this machine."""
     try:
         import ray
     except ImportError:
@@ -208,12 +249,16 @@ def _ray(
     if started:
         try:
             if address:
-                ray.init(address=address, include_dashboard=False, log_to_driver=False)
+                ray.init(address=address, runtime_env=_ray_runtime_env(root), include_dashboard=False, log_to_driver=False)
             else:
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         except Exception as exc:
-            raise InputError(f"cannot start or reach Ray at {address or 'a new local instance'} ({type(exc).__name__}: {exc})") from None
-    remote = ray.remote(num_cpus=1, num_gpus=1 if device == "cuda" else 0, max_retries=0)(task)
+            hint = "; with token authentication: RAY_AUTH_MODE=token and the cluster's token (RAY_AUTH_TOKEN)" if address else ""
+            where = address or "a new local instance"
+            raise InputError(f"cannot start or reach Ray at {where} ({type(exc).__name__}: {exc}){hint}") from None
+    gpus = 1 if device == "cuda" else 0
+    remote = ray.remote(num_cpus=1, num_gpus=gpus, max_retries=RAY_RETRIES, retry_exceptions=False)(task)
+    died = (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError, ray.exceptions.LocalRayletDiedError)
     pending = {remote.remote(spec, root, device, record): (rid, spec) for rid, spec in todo}
     try:
         while pending:
@@ -221,9 +266,11 @@ def _ray(
             rid, spec = pending.pop(ready[0])
             try:
                 yield ray.get(ready[0])
-            except Exception as exc:  # the task's process died, or Ray lost it
-                Store(root).fail(rid, f"its Ray task failed ({type(exc).__name__})", str(exc))
-                yield Outcome(rid, spec, "failed", error=f"its Ray task failed ({type(exc).__name__})")
+            except Exception as exc:  # its process or node died at every try, it raised outside the run, or Ray lost it
+                tries = f" at each of {RAY_RETRIES + 1} tries" if isinstance(exc, died) else ""
+                error = f"its Ray task failed ({type(exc).__name__}){tries}"
+                Store(root).fail(rid, error, str(exc))
+                yield Outcome(rid, spec, "failed", error=error)
     finally:
         if started and not keep:
             ray.shutdown()
@@ -265,11 +312,11 @@ def sweep(
     plan = [[(run_id(s), s) for s in wave] for wave in waves]
     first = {rid for wave in plan for rid, _ in wave}
     plan.append([(rid, spec) for rid, spec in todo if rid not in first])
-    total = sum(len(wave) for wave in plan)
     ray_was_up = executor == "ray" and _ray_up()
     finished = 0
     try:
-        with tqdm(total=total, desc="runs", unit="run", disable=not progress or not todo, leave=False) as bar:
+        shown = [(rid, spec) for wave in plan for rid, spec in wave] if progress else []
+        with SweepDisplay(shown, Path(root), workers) as display:
             for i, wave in enumerate(plan):
                 task: Task = execute if i == len(plan) - 1 else _provide
                 if executor == "ray":
@@ -280,7 +327,7 @@ def sweep(
                     if outcome.run_id in outcomes:
                         outcomes[outcome.run_id] = outcome
                         finished += outcome.status == "done"
-                    bar.update()
+                    display.finished(outcome.run_id, outcome.status, outcome.summary, outcome.error)
     except KeyboardInterrupt:
         raise Interrupted(signal.SIGINT, finished, len(todo) - finished) from None
     except Interrupted as exc:

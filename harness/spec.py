@@ -10,6 +10,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -38,6 +39,14 @@ class RunSpec:
     # sha256 of each file a config key names (keys declared with plugin.input_file), filled on resolve:
     # a file replaced at the same path is another run. Left out of to_dict (and the run id) when empty.
     inputs: dict[str, str] = field(default_factory=dict)
+    # The name of the grid variant it belongs to (an experiment's `variants`): a label for reports and
+    # claims, never part of to_dict or the run id (the variant's config is).
+    variant: str = ""
+
+    @property
+    def label(self) -> str:
+        """What reports call its algorithm: `bc-e2e`, or `bc-e2e:gripper-scripted` for a grid variant."""
+        return f"{self.algorithm}:{self.variant}" if self.variant else self.algorithm
 
     @property
     def budget(self) -> tuple[str, int | None]:
@@ -46,6 +55,7 @@ class RunSpec:
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
+        del out["variant"]
         if not out["inputs"]:
             del out["inputs"]  # runs without input files keep the ids they had before inputs existed
         return out
@@ -131,6 +141,7 @@ def parse_sets(pairs: list[str]) -> dict[str, str]:
 # ---------------------------------------------------------------- experiments
 
 _RUN_KEYS = {"episodes", "steps", "eval_every", "eval_episodes", "config"}
+_VARIANT = re.compile(r"^[a-z0-9][a-z0-9-]*$")
 
 
 @dataclass(frozen=True)
@@ -138,6 +149,17 @@ class Grid:
     algorithms: tuple[str, ...]
     env: str
     rewards: tuple[str, ...]
+    # Named config variants of every algorithm of the grid (an ablation), each a cell of its own
+    # labelled `algorithm:name`; empty: each algorithm once, with the profile's config.
+    variants: tuple[tuple[str, dict[str, Any]], ...] = ()
+
+    def labelled(self) -> list[tuple[str, str, str, dict[str, Any]]]:
+        """(label, algorithm, variant name, variant config) of each algorithm (and variant), in file order."""
+        out = []
+        for a in self.algorithms:
+            for name, config in self.variants or (("", {}),):
+                out.append((f"{a}:{name}" if name else a, a, name, config))
+        return out
 
 
 @dataclass(frozen=True)
@@ -148,6 +170,12 @@ class Profile:
     settings: dict[str, Any]
     algorithms: dict[str, dict[str, Any]]
     seeds: int | None = None  # overrides the experiment's seeds (a CI profile may run fewer)
+    # Only these cells of the grid, as "algorithm/env" (every reward of it) or "algorithm/env/reward";
+    # empty: the whole grid (a short profile may run a part of it, with the same specs as a full one).
+    cells: tuple[str, ...] = ()
+
+    def includes(self, algorithm: str, env: str, reward: str) -> bool:
+        return not self.cells or f"{algorithm}/{env}" in self.cells or f"{algorithm}/{env}/{reward}" in self.cells
 
 
 @dataclass(frozen=True)
@@ -165,7 +193,7 @@ class Tolerances:
     ignore: tuple[str, ...] = ("wall_s", "metrics_sha256")
     # Bit-identity holds on one kind of CPU: torch's and MKL's kernels take other code paths on
     # another (AVX2 against AVX-512). Runs of an exact algorithm made on different CPUs are judged
-    # with this tolerance on every figure instead, and the comparison says so.
+    # with `metrics[figure]` where it is given, else with this tolerance, and the comparison says so.
     other_cpu: float = 0.0
 
     def tolerance(self, metric: str) -> float:
@@ -191,7 +219,7 @@ class Experiment:
 
     def cells(self) -> list[tuple[str, str, str]]:
         """(algorithm, env, reward) of every grid cell, in file order."""
-        return list(dict.fromkeys((a, g.env, r) for g in self.grids for a in g.algorithms for r in g.rewards))
+        return list(dict.fromkeys((label, g.env, r) for g in self.grids for label, *_ in g.labelled() for r in g.rewards))
 
     def runs(self, profile: str | None = None, seeds: int | None = None) -> list[RunSpec]:
         """The grid expanded for a profile: algorithms x rewards x seeds, in file order."""
@@ -204,12 +232,14 @@ class Experiment:
             raise InputError(f"{n_seeds} seeds is more than the {MAX_SEEDS} an experiment may run")
         specs = []
         for grid in self.grids:
-            for algorithm in grid.algorithms:
+            for label, algorithm, variant, overrides in grid.labelled():
                 settings = _merge(prof.settings, prof.algorithms.get(algorithm, {}))
-                config = settings.pop("config")
+                config = {**settings.pop("config"), **overrides}
                 for reward in grid.rewards:
+                    if not prof.includes(label, grid.env, reward):
+                        continue
                     for seed in range(n_seeds):
-                        specs.append(RunSpec(algorithm, grid.env, reward, seed, config=config, **settings))
+                        specs.append(RunSpec(algorithm, grid.env, reward, seed, config=config, variant=variant, **settings))
         return specs
 
 
@@ -295,13 +325,23 @@ def parse_experiment(text: str, source: str) -> Experiment:
     grids = []
     for i, g in enumerate(grids_raw):
         g = _table(g, f"grid {i + 1} of {where}")
-        extra = sorted(set(g) - {"algorithms", "env", "rewards"})
+        extra = sorted(set(g) - {"algorithms", "env", "rewards", "variants"})
         if extra or "env" not in g or not isinstance(g["env"], str):
-            raise InputError(f"grid {i + 1} of {where} needs exactly 'algorithms', 'env' and 'rewards'")
+            raise InputError(f"grid {i + 1} of {where} needs exactly 'algorithms', 'env' and 'rewards' (and optionally 'variants')")
+        variants = []
+        for vname, vconfig in _table(g.get("variants", {}), f"variants of grid {i + 1} of {where}").items():
+            if not _VARIANT.match(vname):
+                raise InputError(f"variant {vname!r} of grid {i + 1} of {where} must be lower-case letters, digits and '-'")
+            variants.append((vname, dict(_table(vconfig, f"variant {vname} of grid {i + 1} of {where}"))))
         grids.append(
-            Grid(_strings(g.get("algorithms"), f"grid {i + 1} algorithms"), g["env"], _strings(g.get("rewards"), f"grid {i + 1} rewards"))
+            Grid(
+                _strings(g.get("algorithms"), f"grid {i + 1} algorithms"),
+                g["env"],
+                _strings(g.get("rewards"), f"grid {i + 1} rewards"),
+                tuple(variants),
+            )
         )
-    cells = [(a, g.env, r) for g in grids for a in g.algorithms for r in g.rewards]
+    cells = [(label, g.env, r) for g in grids for label, *_ in g.labelled() for r in g.rewards]
     if twice := sorted({c for c in cells if cells.count(c) > 1}):
         raise InputError(f"{where} names the cell {'/'.join(twice[0])} more than once")
     named = {a for g in grids for a in g.algorithms}
@@ -316,7 +356,13 @@ def parse_experiment(text: str, source: str) -> Experiment:
         }
         if stray := sorted(set(per_algo) - named):
             raise InputError(f"profile {pname} of {where} sets {stray[0]!r}, which is in no grid")
-        profiles[pname] = Profile(str(description), _run_settings(p, f"profile {pname} of {where}"), per_algo, n_seeds)
+        only = _strings(p.pop("cells"), f"cells of profile {pname} of {where}") if "cells" in p else ()
+        known = {f"{a}/{e}" for a, e, _ in cells} | {"/".join(c) for c in cells}
+        if stray := sorted(set(only) - known):
+            raise InputError(
+                f"profile {pname} of {where} names the cell {stray[0]!r}, which is in no grid (cells are algorithm/env[/reward])"
+            )
+        profiles[pname] = Profile(str(description), _run_settings(p, f"profile {pname} of {where}"), per_algo, n_seeds, only)
     if not profiles:
         raise InputError(f"{where} defines no profiles")
     default = data.get("default_profile", "quick" if "quick" in profiles else next(iter(profiles)))

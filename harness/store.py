@@ -25,6 +25,7 @@ from harness.errors import InputError
 
 CHECKSUMS = ("metrics_sha256", "summary_sha256")  # summary.json's checks of its files: never figures
 SPEC, METRICS, SUMMARY, FAILED, CHECKPOINT = "spec.json", "metrics.csv", "summary.json", "failed.json", "checkpoint.pt"
+PROGRESS = "progress.json"  # how far a running run is (telemetry.ProgressFile); removed when it ends
 LOCK = ".rrlbench.lock"  # DIR/.rrlbench.lock: held (flock) by the one process that runs into the store
 REBUILT = "rebuilt"  # DIR/rebuilt/: a store of runs trained again because another run needs their checkpoint
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -173,6 +174,7 @@ class Store:
         folder = self.run_dir(run_id)
         doc = {**summary, "metrics_sha256": file_sha256(folder / METRICS)}
         atomic_write_json(folder / SUMMARY, {**doc, "summary_sha256": summary_sha256(doc)})
+        (folder / PROGRESS).unlink(missing_ok=True)
 
     def failure(self, run_id: str) -> dict[str, Any] | None:
         """The error record of a run whose last attempt failed, if any."""
@@ -180,6 +182,7 @@ class Store:
 
     def fail(self, run_id: str, error: str, trace: str) -> None:
         atomic_write_json(self.run_dir(run_id) / FAILED, {"run_id": run_id, "error": error, "traceback": trace})
+        (self.run_dir(run_id) / PROGRESS).unlink(missing_ok=True)
 
     def table_dir(self, experiment: str) -> Path:
         if not _SAFE_NAME.match(experiment):

@@ -184,3 +184,75 @@ def test_compare_writes_into_neither_store_without_out(stores):
     done = cli("compare", str(base), str(cand), str(SYNTHETIC_FIG11))
     assert done.returncode == 1 and "no tables written (--out DIR writes them)" in done.stdout
     assert (tree_digest(base), tree_digest(cand)) == before
+
+
+FIRST = """name = "first-check"
+seeds = 3
+[[grid]]
+algorithms = ["random"]
+env = "cartpole"
+rewards = ["dense"]
+[[grid]]
+algorithms = ["random"]
+env = "mountain-car"
+rewards = ["sparse"]
+[profiles.quick]
+episodes = 20
+eval_every = 10
+[profiles.small]
+seeds = 2
+cells = ["random/cartpole"]
+episodes = 20
+eval_every = 10
+"""
+
+
+def test_compare_with_says_bit_identical_or_how_far_on_another_cpu(tmp_path):
+    """`reproduce --compare-with`: the sweep's runs against a reference store's, as the README's first command ends."""
+    exp = tmp_path / "first.toml"
+    exp.write_text(FIRST)
+    ref, mine = tmp_path / "ref", tmp_path / "mine"
+    assert cli("reproduce", str(exp), "--results", str(ref), "--no-report").returncode == 0
+    # A profile of part of the grid (two seeds of one cell) finds the same specs in the reference.
+    done = cli("reproduce", str(exp), "--profile", "small", "--results", str(mine), "--compare-with", str(ref))
+    assert done.returncode == 0, done.stderr
+    assert "2 ran" in done.stdout
+    tail = done.stdout.splitlines()[-3:]
+    assert tail[0].startswith(f"against {ref} (same CPU kind: ")
+    assert tail[1] == "  random/cartpole/dense: 2 runs, all bit-identical"
+    assert tail[2].startswith("agrees: bit-identical on the same CPU kind")
+    # The reference made on another CPU: judged within tolerances, and by the cell's mean.
+    for spec_file in (ref / "runs").glob("random_cartpole*/spec.json"):
+        doc = json.loads(spec_file.read_text())
+        doc["provenance"]["cpu"] = "Some Other CPU (AVX512)"
+        spec_file.write_text(json.dumps(doc))
+    other = cli("reproduce", str(exp), "--profile", "small", "--results", str(mine), "--compare-with", str(ref), "--no-report")
+    assert other.returncode == 0, other.stdout + other.stderr
+    lines = other.stdout.splitlines()[-3:]
+    assert "another CPU kind" in lines[0] and "Some Other CPU (AVX512)" in lines[0]
+    assert lines[1].startswith("  random/cartpole/dense: 2 runs, return_mean: 2 same")
+    assert "mean here" in lines[1] and "(n=2), there" in lines[1] and "(n=3)" in lines[1] and "holds 0" in lines[1]
+    # A changed run on the same CPU: the comparison says so and the command fails.
+    here = json.loads(next((mine / "runs").glob("*/spec.json")).read_text())["provenance"]["cpu"]
+    for spec_file in (ref / "runs").glob("random_cartpole*/spec.json"):
+        doc = json.loads(spec_file.read_text())
+        doc["provenance"]["cpu"] = here
+        spec_file.write_text(json.dumps(doc))
+    # A reference run whose metrics differ (checksums made good): on the same CPU that is a change.
+    from harness.store import file_sha256, summary_sha256
+
+    ref_run = next((ref / "runs").glob("random_cartpole_dense_s0_*"))
+    rows = (ref_run / "metrics.csv").read_text().splitlines()
+    rows[1] = rows[1].replace(rows[1].split(",")[1], str(int(rows[1].split(",")[1]) + 1), 1)
+    (ref_run / "metrics.csv").write_text("\n".join(rows) + "\n")
+    doc = json.loads((ref_run / "summary.json").read_text())
+    doc["metrics_sha256"] = file_sha256(ref_run / "metrics.csv")
+    doc.pop("summary_sha256")
+    doc["summary_sha256"] = summary_sha256(doc)
+    (ref_run / "summary.json").write_text(json.dumps(doc))
+    changed = cli("reproduce", str(exp), "--profile", "small", "--results", str(mine), "--compare-with", str(ref), "--no-report")
+    assert changed.returncode == 1, changed.stdout + changed.stderr
+    assert changed.stdout.splitlines()[-1].startswith("DIFFERS")
+    assert "random/cartpole/dense: 2 runs, return_mean: 2 same (1 bit-identical)" in changed.stdout
+    same = cli("reproduce", str(exp), "--results", str(mine), "--compare-with", str(mine))
+    assert same.returncode == 2 and "names the store the sweep writes to" in same.stderr

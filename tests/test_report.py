@@ -105,6 +105,9 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     assert "![fig12](figures/fig12/fig12.png)" in text
     png = root / "figures" / "fig12" / "fig12.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    svg = png.with_suffix(".svg")  # the same figure as SVG, rebuilt byte for byte (no date, fixed ids)
+    assert svg.read_text().lstrip().startswith("<?xml") and "<svg" in svg.read_text()
+    svg_before = svg.read_bytes()
     # Every thesis claim is judged; at 8 episodes against the thesis's budgets most cannot be decided.
     claims = {r["claim"]: r for r in read(tables / "claims.csv")}
     assert claims["fig12-e2e-60"]["verdict"] == "inconclusive at this budget"
@@ -114,6 +117,7 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     before = tree_digest(root / "tables")
     again = cli("report", "fig12", "--results", str(root))
     assert again.returncode == 0 and tree_digest(root / "tables") == before and tree_digest(root / "runs") == runs_before
+    assert svg.read_bytes() == svg_before
 
 
 CLAIMS = """

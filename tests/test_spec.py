@@ -215,3 +215,19 @@ def test_an_experiment_file_may_not_take_a_builtin_name(tmp_path):
     own.write_text(text.replace('name = "references"', 'name = "my-references"\nclaims = "references"', 1))
     exp = load_experiment(str(own))
     assert (exp.name, exp.judged_as) == ("my-references", "references")
+
+
+def test_a_profile_may_run_some_cells_with_the_same_specs(reg):
+    text = GOOD + '\n[profiles.part]\ncells = ["flaky/fetch-pick-place/dense"]\nepisodes = 2\n'
+    exp = parse_experiment(text, "t.toml")
+    part = exp.runs("part")
+    assert [(r.algorithm, r.reward, r.seed) for r in part] == [("flaky", "dense", 0), ("flaky", "dense", 1)]
+    with pytest.raises(InputError, match="names the cell 'flaky/mario'"):
+        parse_experiment(text.replace("flaky/fetch-pick-place/dense", "flaky/mario"), "t.toml")
+
+
+def test_the_tour_profile_runs_the_quick_profiles_own_specs(reg):
+    exp = load_experiment("fig11-lite")
+    quick = {run_id(resolve(s, reg)[0]) for s in exp.runs("quick")}
+    tour = [run_id(resolve(s, reg)[0]) for s in exp.runs("tour")]
+    assert len(tour) == 8 and set(tour) <= quick  # the README's first command compares with committed runs of these ids
