@@ -14,14 +14,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from algorithms import reactive_bc
+from algorithms import bc_policy, reactive_bc
 from harness.envs import fetch
 from harness.envs.fetch import Phase
 from harness.plugin import CHECKPOINT, NULL_ROLLOUT, InputError, load_checkpoint, train_seed
 
 SOURCE = "bc-separate-freeze"  # the algorithm whose learned, frozen behaviours the cortex sequences
 CHOICES = ("approach", "manipulate", "retract")  # action index -> behaviour
-PHASES = tuple(reactive_bc.BEHAVIOURS[c] for c in CHOICES)
+PHASES = tuple(bc_policy.BEHAVIOURS[c] for c in CHOICES)
 HOLD = len(CHOICES)  # trace code of the scripted hold after the retract-exit event (events mode)
 NAMES = (*CHOICES, "hold")
 LETTERS = "AMRH"
@@ -40,14 +40,14 @@ def checkpoint_path(behaviours: str) -> Path:
     return path / CHECKPOINT if path.is_dir() else path
 
 
-def load_behaviours(path: Path, hidden: int) -> reactive_bc.ReactiveNet:
+def load_behaviours(path: Path, hidden: int) -> bc_policy.ReactiveNet:
     """The finished bc-separate-freeze network, checked, frozen and in eval mode."""
     ckpt = reactive_bc.load_stage_checkpoint(str(path))
     reactive_bc.check_checkpoint(SOURCE, reactive_bc.ReactiveConfig(hidden=hidden), ckpt, str(path))
     missing = [s for s in CHOICES if s not in ckpt["stages_done"]]
     if missing:
         raise InputError(f"checkpoint {path} of {SOURCE} has not learned {', '.join(missing)} yet")
-    net = reactive_bc.ReactiveNet(reactive_bc.head_sizes(reactive_bc.SCHEDULES[SOURCE]), hidden)
+    net = bc_policy.ReactiveNet(reactive_bc.head_sizes(reactive_bc.SCHEDULES[SOURCE]), hidden)
     net.load_state_dict(ckpt["model"])
     return net.requires_grad_(False).eval()
 
@@ -77,7 +77,7 @@ class SequencerEnv:
     """
 
     def __init__(
-        self, reward: str, net: reactive_bc.ReactiveNet, decide_every: int, run_seed: int, workers: int, decide: str = "events"
+        self, reward: str, net: bc_policy.ReactiveNet, decide_every: int, run_seed: int, workers: int, decide: str = "events"
     ) -> None:
         self.env = fetch.make_env(reward)
         self.reward = reward
@@ -130,10 +130,10 @@ class SequencerEnv:
         """The env action of behaviour `choice` in this state: its frozen head's (x, y, z) and its gripper
         command; HOLD: no motion, gripper closed (the author's scripted hold)."""
         if choice == HOLD:
-            return reactive_bc.to_action(Phase.HOLD, np.zeros(3, dtype=np.float32), e2e=False)
+            return bc_policy.to_action(Phase.HOLD, np.zeros(3, dtype=np.float32), e2e=False)
         with torch.inference_mode():
             xyz = self.net(torch.from_numpy(fetch.policy_input(obs)), CHOICES[choice]).numpy()
-        return reactive_bc.to_action(PHASES[choice], xyz, e2e=False)
+        return bc_policy.to_action(PHASES[choice], xyz, e2e=False)
 
     def _env_step(self, choice: int) -> float:
         """One env step with behaviour `choice`; the env's reward."""

@@ -46,8 +46,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms import hogwild, reactive_bc
-from algorithms.reactive_bc import Recorder
+from algorithms import bc_policy, hogwild, reactive_bc
+from algorithms.bc_policy import Recorder
 from algorithms.sequencer_env import (
     CHOICES,
     NAMES,
@@ -256,7 +256,7 @@ def train(ctx: RunContext) -> dict[str, Any]:
     problem = CortexProblem(spec.reward, config, device=ctx.device, behaviours=str(path), seed=spec.seed)
     env = problem.make_env()
     # The same behaviours under the hand-coded switching, on the same evaluation episodes: the yardstick.
-    scripted = reactive_bc.evaluate(env.env, env.net, CHOICES, spec.seed, ctx.eval_episodes)
+    scripted = bc_policy.evaluate(env.env, env.net, CHOICES, spec.seed, ctx.eval_episodes)
     per = decisions_per_episode(config)
     sequences: list[dict[str, Any]] = []
     result: Evaluation | None = None

@@ -8,17 +8,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
-import shutil
 import signal
-import subprocess
 import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from harness import registry, runner
+from harness import registry, results, runner
 from harness.atomic import atomic_write_text
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
@@ -26,7 +23,7 @@ from harness.export import FORMATS
 from harness.resolve import resolve
 from harness.spec import MAX_SEED, RunSpec, builtin_experiments, load_experiment, parse_sets
 from harness.store import Store
-from harness.telemetry import OPTION_KEYS, recording_files, split_options
+from harness.telemetry import OPTION_KEYS, split_options
 
 SUMMARY_FIELDS = ("episodes", "env_steps", *headline_metrics(), "wall_s")  # the figures a run's line shows
 
@@ -287,7 +284,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         except InputError as exc:  # nothing of the experiment stored yet: the sweep's outcome stands
             print(f"note: no report: {exc}", file=sys.stderr)
         else:
-            show_report(exp.name, verdicts, store)
+            show_report(exp.name, verdicts, store, {(s.label, s.reward) for s in specs})
     agree = True
     if args.compare_with:
         from harness import compare
@@ -302,11 +299,18 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 1 if count["failed"] or not agree else 0
 
 
-def show_report(name: str, verdicts: list[Any], store: Store) -> None:
-    for v in verdicts:
+def show_report(name: str, verdicts: list[Any], store: Store, ran: set[tuple[str, str]] | None = None) -> None:
+    """The claims' verdicts, one a line; with `ran` (the sweep's (label, reward) cells), the claims on
+    cells the sweep did not run are counted in one line instead (a profile of part of the grid)."""
+    shown = verdicts
+    if ran is not None:
+        shown = [v for v in verdicts if (v.claim.algorithm, v.claim.reward) in ran and (v.claim.than is None or v.claim.than in ran)]
+    for v in shown:
         verdict = v.verdict + (f" ({v.caveat})" if v.caveat else "")
         also = f" [{v.claim.also}: {v.also.verdict}]" if v.also else ""
         print(f"  {v.claim.id:<36} {verdict:<36} {v.why}{also}")
+    if left := len(verdicts) - len(shown):
+        print(f"  ({left} more claim(s) of {name} judge cells this profile does not run: see the report)")
     print(f"report: {store.root / 'REPORT.md'} (tables in {store.table_dir(name)}, figures in {store.root / 'figures' / name})")
 
 
@@ -345,68 +349,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 1 if moved else 0
 
 
-def experiment_runs(name: str, store: Store, profile: str | None, seeds: int | None) -> dict[str, list[str]] | None:
-    """The run ids of an experiment's specs that the store holds (every profile unless one is
-    named), each with the profiles that name it, or None if `name` is no experiment."""
-    try:
-        exp = load_experiment(name)
-    except InputError:
-        if name.endswith(".toml"):
-            raise
-        return None
-    reg = registry.load()
-    ids: dict[str, list[str]] = {}
-    for prof in [profile] if profile else list(exp.profiles):
-        for spec in exp.runs(prof, seeds):
-            ids.setdefault(runner.run_id(resolve(spec, reg)[0]), []).append(prof)
-    found = {rid: profiles for rid, profiles in ids.items() if store.run_dir(rid).is_dir()}
-    if not found:
-        raise InputError(f"experiment {exp.name} has no runs in {store.runs}; run `rrlbench reproduce {name}` first")
-    return found
-
-
-def target_runs(target: str, store: Store, profile: str | None, seeds: int | None) -> tuple[bool, dict[str, list[str]]]:
-    """(whether `target` is a run id, the run ids it names with their profiles): a run folder of
-    the store, else an experiment's runs in it."""
-    is_run = store.runs.is_dir() and Path(target).name == target and not target.startswith(".") and (store.runs / target).is_dir()
-    runs = {target: []} if is_run else experiment_runs(target, store, profile, seeds)
-    if runs is None:
-        raise InputError(f"no run or experiment named {target!r} in {store.runs} (known experiments: {', '.join(builtin_experiments())})")
-    return is_run, runs
-
-
-def viewer_command() -> list[str]:
-    """The Rerun viewer: $RRLBENCH_VIEWER if set (a command line), else the `rerun` beside this Python."""
-    if custom := os.environ.get("RRLBENCH_VIEWER"):
-        return shlex.split(custom)
-    beside = Path(sys.executable).parent / "rerun"
-    found = str(beside) if beside.exists() else shutil.which("rerun")
-    if not found:
-        raise InputError("the Rerun viewer is not installed (pip install rerun-sdk); --no-spawn prints the recordings' paths")
-    return [found]
-
-
 def cmd_view(args: argparse.Namespace) -> int:
-    store = Store(args.results)
-    target = args.target
-    is_run, runs = target_runs(target, store, args.profile, args.seeds)
-    files = {rid: recording_files(store.run_dir(rid)) for rid in runs}
-    missing = [rid for rid, f in files.items() if not f]
-    if len(missing) == len(runs):
-        what = f"run {target} has" if is_run else f"none of the {len(runs)} runs of {target} in the store has"
-        raise InputError(f"{what} a recording (run before recordings existed, or with --set record=false)")
-    for rid in missing:
-        print(f"note: {rid}: no recording", file=sys.stderr)
-    paths = [str(p) for f in files.values() for p in f]
-    if args.no_spawn:
-        print("\n".join(paths))
-        return 0
-    command = viewer_command() + paths
-    try:
-        subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    except OSError as exc:
-        raise InputError(f"cannot start the Rerun viewer {command[0]} ({exc.strerror or exc})") from None
-    print(f"opened {len(runs) - len(missing)} recording(s) in the Rerun viewer ({command[0]})")
+    from harness import viewer
+
+    print(viewer.view(Store(args.results), args.target, args.profile, args.seeds, args.no_spawn))
     return 0
 
 
@@ -414,7 +360,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from harness import export
 
     store = Store(args.results)
-    is_run, runs = target_runs(args.target, store, args.profile, args.seeds)
+    is_run, runs = results.target_runs(args.target, store, args.profile, args.seeds)
     name = args.target if is_run else load_experiment(args.target).name
     complete = []
     for rid in runs:

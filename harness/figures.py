@@ -48,7 +48,10 @@ LAYOUTS = {
     ),
     # CartPole's return and MountainCar's flag rate on axes of their own, random's final figure on each env as a level
     "fig11-lite": FigureLayout("env_step", "return_mean", "env steps", "", "env", baseline="random"),
+    # every ablation variant of bc-e2e against the baseline as the thesis describes it
+    "e2e-ablation": FigureLayout("episode", "success_rate", "training episodes", "success rate", "compare", baseline="bc-e2e:default"),
 }
+FAILED = ("failed_approach", "failed_manipulate", "failed_retract", "failed_hold")  # bc-e2e's failed-phase shares
 STAGE_STYLES = {"manipulate": ("dimgrey", "--"), "retract": ("black", ":")}
 
 
@@ -124,7 +127,46 @@ def write_figures(er: ExperimentRuns, folder: Path, measures: dict[tuple[str, st
     metric each (algorithm, reward) cell's claims judge it on, where that is not the family's own."""
     paths = [_write_curves(er, folder)]
     profile = _write_profile(er, folder, measures or {})
-    return paths + ([profile] if profile else [])
+    breakdown = _write_breakdown(er, folder)
+    return paths + [p for p in (profile, breakdown) if p]
+
+
+def _final_row(run: Run) -> dict[str, Any] | None:
+    m = run.metrics()
+    if m.empty or not set(FAILED) <= set(m.columns):
+        return None
+    return m.iloc[-1].to_dict()
+
+
+def _write_breakdown(er: ExperimentRuns, folder: Path) -> Path | None:
+    """Where the final controller's failed evaluation episodes ended, per cell: the share of episodes
+    that succeeded and that failed in each phase (mean over seeds), for runs that record it (bc-e2e)."""
+    rows = {c: [row for r in er.runs if r.cell == c and r.status == "complete" and (row := _final_row(r))] for c in er.cells}
+    rows = {c: v for c, v in rows.items() if v}
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [f"{c[0]} (n={len(v)})" for c, v in rows.items()]
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(rows) + 2), 3.8))
+    bottom = np.zeros(len(rows))
+    parts = [("success_rate", "succeeded", "tab:green")] + [
+        (k, f"failed in {k.split('_')[1]}", c) for k, c in zip(FAILED, ("tab:red", "tab:orange", "tab:purple", "tab:grey"), strict=True)
+    ]
+    for key, name, colour in parts:
+        share = np.array([np.mean([float(r[key]) for r in v]) for v in rows.values()])
+        ax.bar(labels, share, bottom=bottom, color=colour, label=name)
+        bottom += share
+    ax.set_ylabel("share of the final evaluation's episodes")
+    ax.set_ylim(0, 1.02)
+    ax.tick_params(axis="x", labelrotation=30, labelsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title(f"{er.experiment.name} ({er.profile} profile): where the final controller's episodes end (mean over seeds)", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, folder / f"{er.experiment.name}-phases.png")
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -199,6 +241,8 @@ def _write_curves(er: ExperimentRuns, folder: Path) -> Path:
         baseline = layout.baseline
         assert baseline is not None, "a compare layout names its baseline"
         panels = [(None, c[2], [baseline, c[0]], f"{c[0]} vs {baseline}", layout.y, reference) for c in er.cells if c[0] != baseline]
+        if not panels:  # a profile that runs the baseline alone (e2e-ablation's thesis profile, so far)
+            panels = [(None, c[2], [c[0]], c[0], layout.y, reference) for c in er.cells]
     elif layout.panels == "env":
         panels = []
         for env, reward in dict.fromkeys((c[1], c[2]) for c in er.cells):
@@ -211,7 +255,7 @@ def _write_curves(er: ExperimentRuns, folder: Path) -> Path:
         rewards = list(dict.fromkeys(c[2] for c in er.cells))
         drawn = [(r, [c[0] for c in er.cells if c[2] == r and (c[0], c[2]) != layout.reference]) for r in rewards]
         panels = [(None, r, algos, f"reward: {r}", layout.y, reference) for r, algos in drawn if algos]
-    ncols = 2 if len(panels) == 4 else len(panels)
+    ncols = 2 if len(panels) == 4 else min(len(panels), 4)
     nrows = math.ceil(len(panels) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.6 * nrows), sharey=layout.panels != "env", squeeze=False)
     colours = dict(zip(dict.fromkeys(c[0] for c in er.cells), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4, strict=False))

@@ -15,9 +15,10 @@ from typing import Any
 from harness.atomic import atomic_write_text
 from harness.errors import InputError
 from harness.lifetime import exit_with_parent
+from harness.progress import ProgressFile
 from harness.spec import RunSpec
 from harness.store import CHECKPOINT
-from harness.telemetry import NULL_ROLLOUT, MetricsLog, NullRollout, ProgressFile, Recording, Rollout
+from harness.telemetry import NULL_ROLLOUT, MetricsLog, NullRollout, Recording, Rollout
 
 __all__ = [
     "CHECKPOINT",

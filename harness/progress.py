@@ -1,6 +1,6 @@
-"""The sweep's live display on stderr: a line per running run and one for the sweep.
+"""How far each run is: the progress.json a run rewrites as it goes, and the sweep's live display of them.
 
-Each run rewrites its `progress.json` as it goes (`telemetry.ProgressFile`); the sweep reads those
+Each run rewrites its `progress.json` (`ProgressFile`, through `ctx.tick` and `ctx.log`); the sweep reads those
 files from the run folders, so the display is the same whichever executor runs the runs (a local
 pool, or Ray nodes sharing the results folder). On a terminal the lines are redrawn in place every
 second; elsewhere (CI logs, a pipe) each run gets one plain `start` line and one `finish` line.
@@ -8,6 +8,9 @@ second; elsewhere (CI logs, a pipe) each run gets one plain `start` line and one
 
 from __future__ import annotations
 
+import json
+import math
+import numbers
 import sys
 import threading
 import time
@@ -15,12 +18,47 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from harness.atomic import read_json
+from harness.atomic import atomic_write_text, read_json
 from harness.envs import FAMILIES
 from harness.spec import RunSpec
 from harness.store import PROGRESS, Store
 
 REFRESH_S = 1.0  # how often the display reads the progress files
+
+
+class ProgressFile:
+    """A run's progress.json: budget units done of the total, the last evaluation figure and the time,
+    rewritten at most every `every` seconds; the sweep's display (below) reads it."""
+
+    def __init__(self, path: Path, unit: str, total: int, figure: str, done: int = 0, every: float = 2.0) -> None:
+        self.path, self.unit, self.total, self.figure_name, self.every = path, unit, total, figure, every
+        self.started, self.done_at_start = time.time(), done
+        self.last_write = -math.inf
+        self.figure: tuple[str, float] | None = None
+        self.update(done, force=True)
+
+    def update(self, done: int, figure: float | None = None, force: bool = False) -> None:
+        if figure is not None:
+            self.figure = (self.figure_name, float(figure))
+        now = time.monotonic()
+        if not force and now - self.last_write < self.every:
+            return
+        self.last_write = now
+        doc = {
+            "unit": self.unit, "done": int(done), "total": self.total, "wall_s": round(time.time() - self.started, 3),
+            "started": self.started, "done_at_start": self.done_at_start, "figure": list(self.figure) if self.figure else None,
+        }  # fmt: skip
+        try:
+            atomic_write_text(self.path, json.dumps(doc))
+        except OSError:  # progress is for the eye only: a full disk must not fail the run here
+            pass
+
+    def row(self, row: dict[str, Any]) -> None:
+        """An evaluation point: its budget count and headline figure, written now."""
+        done = row.get("episode" if self.unit == "episodes" else "env_step")
+        value = row.get(self.figure_name)
+        figure = float(value) if isinstance(value, numbers.Real) and math.isfinite(float(value)) else None
+        self.update(int(float(done)) if isinstance(done, numbers.Real) else 0, figure, force=True)
 
 
 @dataclass(frozen=True)
@@ -80,7 +118,7 @@ def duration(seconds: float | None) -> str:
 
 
 def name(spec: RunSpec) -> str:
-    return f"{spec.algorithm} {spec.env}/{spec.reward} seed {spec.seed}"
+    return f"{spec.label} {spec.env}/{spec.reward} seed {spec.seed}"
 
 
 def run_line(spec: RunSpec, p: RunProgress) -> str:

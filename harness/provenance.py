@@ -22,6 +22,15 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
+GIT_COMMIT, GIT_DIRTY = "RRLBENCH_GIT_COMMIT", "RRLBENCH_GIT_DIRTY"  # set for tasks of a copy shipped without .git (Ray)
+
+
+def git_environment() -> dict[str, str]:
+    """This checkout's commit and dirty flag as environment variables, for a copy of it that has no .git."""
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {GIT_COMMIT: _git("rev-parse", "HEAD") or "", GIT_DIRTY: "" if status is None else str(bool(status)).lower()}
+
+
 @cache
 def provenance() -> dict:
     versions: dict[str, str | None] = {}
@@ -31,11 +40,15 @@ def provenance() -> dict:
         except PackageNotFoundError:
             versions[name] = None
     status = _git("status", "--porcelain", "--untracked-files=no")
+    commit = _git("rev-parse", "HEAD")
+    dirty: bool | None = bool(status) if status is not None else None
+    if commit is None and os.environ.get(GIT_COMMIT):  # a shipped copy: the driver's checkout said
+        commit, dirty = os.environ[GIT_COMMIT], {"true": True, "false": False}.get(os.environ.get(GIT_DIRTY, ""))
     return {
         "python": sys.version.split()[0],
         "packages": versions,
-        "git_commit": _git("rev-parse", "HEAD"),
-        "git_dirty": bool(status) if status is not None else None,
+        "git_commit": commit,
+        "git_dirty": dirty,
         "platform": platform.platform(),
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),

@@ -199,3 +199,36 @@ def experiments_in(root: Path) -> list[Experiment]:
         where = "no runs" if not runs else f"no runs of any built-in experiment ({', '.join(builtin_experiments())})"
         raise InputError(f"results folder {root} holds {where}")
     return found
+
+
+# ---------------------------------------------------------------- run ids a command names (view, export)
+
+
+def experiment_run_ids(name: str, store: Store, profile: str | None, seeds: int | None) -> dict[str, list[str]] | None:
+    """The run ids of an experiment's specs that the store holds (every profile unless one is
+    named), each with the profiles that name it, or None if `name` is no experiment."""
+    try:
+        exp = load_experiment(name)
+    except InputError:
+        if name.endswith(".toml"):
+            raise
+        return None
+    reg = registry_mod.load()
+    ids: dict[str, list[str]] = {}
+    for prof in [profile] if profile else list(exp.profiles):
+        for spec in exp.runs(prof, seeds):
+            ids.setdefault(run_id(resolve(spec, reg)[0]), []).append(prof)
+    found = {rid: profiles for rid, profiles in ids.items() if store.run_dir(rid).is_dir()}
+    if not found:
+        raise InputError(f"experiment {exp.name} has no runs in {store.runs}; run `rrlbench reproduce {name}` first")
+    return found
+
+
+def target_runs(target: str, store: Store, profile: str | None, seeds: int | None) -> tuple[bool, dict[str, list[str]]]:
+    """(whether `target` is a run id, the run ids it names with their profiles): a run folder of
+    the store, else an experiment's runs in it."""
+    is_run = store.runs.is_dir() and Path(target).name == target and not target.startswith(".") and (store.runs / target).is_dir()
+    runs = {target: []} if is_run else experiment_run_ids(target, store, profile, seeds)
+    if runs is None:
+        raise InputError(f"no run or experiment named {target!r} in {store.runs} (known experiments: {', '.join(builtin_experiments())})")
+    return is_run, runs

@@ -23,12 +23,12 @@ from harness import pool, registry
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
 from harness.plugin import Dependency, RunContext
-from harness.progress import SweepDisplay
-from harness.provenance import provenance
+from harness.progress import ProgressFile, SweepDisplay
+from harness.provenance import git_environment, provenance
 from harness.resolve import dependencies, needs, resolve_config
 from harness.spec import RunSpec, run_id
 from harness.store import CHECKPOINT, CHECKSUMS, METRICS, PROGRESS, REBUILT, Store
-from harness.telemetry import MetricsLog, NonFinite, ProgressFile, Recording, RecordOptions
+from harness.telemetry import MetricsLog, NonFinite, Recording, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
 EXECUTORS = ("local", "ray")
@@ -224,7 +224,23 @@ def _ray_runtime_env(root: str) -> dict[str, Any]:
     excludes = list(RAY_EXCLUDES)
     if Path(root).is_relative_to(source) and Path(root) != source:  # --results inside the checkout
         excludes.append("/" + Path(root).relative_to(source).as_posix())
-    return {"working_dir": str(source), "excludes": excludes}
+    # The shipped copy has no .git: the driver's commit goes with it, for every run's provenance.
+    git = {k: v for k, v in git_environment().items() if v}
+    return {"working_dir": str(source), "excludes": excludes, **({"env_vars": git} if git else {})}
+
+
+def _ray_answers(address: str) -> None:
+    """Refuse a HOST:PORT where nothing listens, in seconds: Ray itself retries such an address for
+    about a quarter of an hour, deaf to Ctrl-C for up to a minute at a time."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if "://" in address or not host or not port.isdigit():  # "auto", "ray://...": left to Ray
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+    except OSError as exc:
+        raise InputError(f"nothing answers at {address} ({exc}): is the head node up (`ray start --head`) and its port open?") from None
 
 
 def _ray(
@@ -247,6 +263,8 @@ def _ray(
         raise InputError("the ray executor needs Ray: pip install 'rrlbench[ray]'") from None
     started = not ray.is_initialized()
     if started:
+        if address:
+            _ray_answers(address)
         try:
             if address:
                 ray.init(address=address, runtime_env=_ray_runtime_env(root), include_dashboard=False, log_to_driver=False)
@@ -359,7 +377,7 @@ def runs_table(outcomes: list[Outcome], profile: str) -> str:
     """One row per run of the sweep: its spec, status, summary figures (headline ones first) or error."""
     rows: list[dict[str, Any]] = []
     for o in outcomes:
-        row = {"run_id": o.run_id, "algorithm": o.spec.algorithm, "env": o.spec.env, "reward": o.spec.reward, "seed": o.spec.seed}
+        row = {"run_id": o.run_id, "algorithm": o.spec.label, "env": o.spec.env, "reward": o.spec.reward, "seed": o.spec.seed}
         row |= {"profile": profile, "status": {"failed": "failed", "pending": "pending"}.get(o.status, "complete")}
         figures = {k: v for k, v in (o.summary or {}).items() if k not in row and k not in TABLE_DROP and not isinstance(v, (dict, list))}
         rows.append(row | figures | {"error": o.error or ""})

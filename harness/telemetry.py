@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import json
 import math
 import numbers
 import time
@@ -73,41 +72,6 @@ class MetricsLog:
         writer.writeheader()
         writer.writerows(self.rows)
         atomic_write_text(self.path, buf.getvalue())
-
-
-class ProgressFile:
-    """A run's progress.json: budget units done of the total, the last evaluation figure and the time,
-    rewritten at most every `every` seconds; the sweep's display reads it (harness/progress.py)."""
-
-    def __init__(self, path: Path, unit: str, total: int, figure: str, done: int = 0, every: float = 2.0) -> None:
-        self.path, self.unit, self.total, self.figure_name, self.every = path, unit, total, figure, every
-        self.started, self.done_at_start = time.time(), done
-        self.last_write = -math.inf
-        self.figure: tuple[str, float] | None = None
-        self.update(done, force=True)
-
-    def update(self, done: int, figure: float | None = None, force: bool = False) -> None:
-        if figure is not None:
-            self.figure = (self.figure_name, float(figure))
-        now = time.monotonic()
-        if not force and now - self.last_write < self.every:
-            return
-        self.last_write = now
-        doc = {
-            "unit": self.unit, "done": int(done), "total": self.total, "wall_s": round(time.time() - self.started, 3),
-            "started": self.started, "done_at_start": self.done_at_start, "figure": list(self.figure) if self.figure else None,
-        }  # fmt: skip
-        try:
-            atomic_write_text(self.path, json.dumps(doc))
-        except OSError:  # progress is for the eye only: a full disk must not fail the run here
-            pass
-
-    def row(self, row: dict[str, Any]) -> None:
-        """An evaluation point: its budget count and headline figure, written now."""
-        done = row.get("episode" if self.unit == "episodes" else "env_step")
-        value = row.get(self.figure_name)
-        figure = float(value) if isinstance(value, numbers.Real) and math.isfinite(float(value)) else None
-        self.update(int(float(done)) if isinstance(done, numbers.Real) else 0, figure, force=True)
 
 
 # ---------------------------------------------------------------- options

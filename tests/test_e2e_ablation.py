@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from algorithms import e2e_parts
-from algorithms.reactive_bc import E2E, SCHEDULES, E2EConfig, LearnedController, make_net, to_action, train_e2e_episode
+from algorithms.bc_policy import E2E, LearnedController, to_action
+from algorithms.reactive_bc import SCHEDULES, E2EConfig, make_net, train_e2e_episode
 from harness import registry, runner
 from harness.envs import fetch
 from harness.envs.fetch import Phase

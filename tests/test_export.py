@@ -85,14 +85,14 @@ def test_tensorboard_scalars_are_metrics_csv_at_the_budget_unit(store, tmp_path)
     assert written == [out / f.name for f in folders.values()]
     for case, folder in folders.items():
         ea = accumulator(out / folder.name)
-        scalars = set(ea.Tags()["scalars"])
-        for column in numeric_columns(folder):
+        filled = [c for c in numeric_columns(folder) if expected(folder, c)]  # a column with no values has no scalar
+        assert {t for t in ea.Tags()["scalars"] if not t.startswith("final/")} == {tag(c) for c in filled}  # nor a text column
+        for column in filled:
             events = ea.Scalars(tag(column))
             assert [(e.step, e.value) for e in events] == [(s, pytest.approx(v, rel=1e-6)) for s, v in expected(folder, column)]
         walls = [e.wall_time for e in ea.Scalars(tag(numeric_columns(folder)[0]))]
         seconds = [float(r["wall_s"]) for r in rows(folder) if r[numeric_columns(folder)[0]] != ""]
         assert [w - walls[0] for w in walls] == pytest.approx([s - seconds[0] for s in seconds], abs=1e-3)
-        assert not any("stage" in t for t in scalars)  # a text column is no scalar
         final = summary(folder)
         last = "env_steps" if case == "steps" else "episodes"
         for key in ("success_rate", "return_mean", "episodes", "env_steps"):

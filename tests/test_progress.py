@@ -6,9 +6,8 @@ import re
 import time
 
 from conftest import cli
-from harness.progress import SweepDisplay, duration, read_progress
+from harness.progress import ProgressFile, SweepDisplay, duration, read_progress
 from harness.spec import RunSpec
-from harness.telemetry import ProgressFile
 
 A3C = RunSpec("a3c", "cartpole", "dense", 0, steps=100_000)
 BC = RunSpec("bc-e2e", "fetch-pick-place", "sparse", 1, episodes=2000)

@@ -17,12 +17,14 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from conftest import private_net_available
+from conftest import cli, private_net_available
+from harness.provenance import provenance
 
 pytest.importorskip("ray")
 
@@ -45,7 +47,7 @@ REPO = Path(__file__).resolve().parent.parent
 RAY = Path(sys.executable).parent / "ray"
 PORT = 6379  # the namespace's loopback is its own: any port is free there
 
-# Two test-only plugins, declared like tests/plugins' ones. `where` writes where it ran (Ray node,
+# Test-only plugins, declared like the ones in tests/plugins. `where` writes where it ran (Ray node,
 # process, the harness package it imported) into its run folder; `dies-once` ends its worker process
 # at its first attempt (a marker file in its run folder says which attempt it is); `dies-always` at
 # every attempt (and counts them).
@@ -203,6 +205,10 @@ def test_a_sweep_on_two_nodes_gives_the_local_tables_and_ships_the_code(cluster:
         shipped = Path(w["harness"]).resolve()
         assert not shipped.is_relative_to(REPO), w
         assert shipped.is_relative_to(nodes) and "runtime_resources" in shipped.parts, w
+    # The copy has no .git: each run's provenance carries the driver's commit all the same.
+    for row in a:
+        spec = json.loads((cluster / "ray" / "runs" / row["run_id"] / "spec.json").read_text())
+        assert spec["provenance"]["git_commit"] == provenance()["git_commit"] and spec["provenance"]["git_dirty"] is not None
 
 
 def test_a_run_whose_worker_dies_is_retried_and_one_that_always_dies_fails_once_retries_are_spent(cluster: Path) -> None:
@@ -219,3 +225,21 @@ def test_a_run_whose_worker_dies_is_retried_and_one_that_always_dies_fails_once_
     assert always["error"] == f"its Ray task failed (WorkerCrashedError) at each of {RAY_RETRIES + 1} tries"
     attempts = (cluster / "retry" / "runs" / always["run_id"] / "attempts").read_text().split()
     assert len(attempts) == RAY_RETRIES + 1 and len(set(attempts)) == len(attempts)  # a fresh worker each time
+
+
+def test_an_address_where_nothing_listens_is_refused_in_seconds(tmp_path: Path) -> None:
+    (tmp_path / "x.toml").write_text(RETRY.replace('"dies-once", "dies-always"', '"random"'))
+    start = time.monotonic()
+    out = cli(
+        "reproduce",
+        str(tmp_path / "x.toml"),
+        "--executor",
+        "ray",
+        "--address",
+        f"127.0.0.1:{PORT}",
+        "--results",
+        str(tmp_path / "r"),
+        private_net=True,
+    )
+    assert out.returncode == 2 and f"nothing answers at 127.0.0.1:{PORT}" in out.stderr, out.stderr
+    assert time.monotonic() - start < 60  # Ray alone retries for about a quarter of an hour

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms.reactive_bc import BEHAVIOURS, E2E, SCHEDULES, LearnedController, ReactiveNet, head_sizes, label
+from algorithms.bc_policy import BEHAVIOURS, E2E, LearnedController, ReactiveNet, label
+from algorithms.reactive_bc import SCHEDULES, head_sizes
 from conftest import cli, tree_digest, without_clock
 from harness import registry, runner
 from harness.envs import fetch

@@ -175,7 +175,10 @@ def test_claim_judged_each_way(tmp_path_factory, c, verdict):
 
 
 def test_claims_file_is_validated():
-    assert {c.experiment for c in load_claims()} == {"fig11", "fig12", "cortex", "fig11-lite"}
+    assert {c.experiment for c in load_claims()} == {"fig11", "fig12", "cortex", "fig11-lite", "e2e-ablation"}
+    for c in load_claims():  # every claim judges cells its experiment has (a variant by its label)
+        cells = {(label, reward) for label, _, reward in load_experiment(c.experiment).cells()}
+        assert (c.algorithm, c.reward) in cells and (c.than is None or c.than in cells), c.id
     assert all(c.source.startswith("public code") for c in load_claims() if c.experiment == "cortex")
     with pytest.raises(InputError, match="unknown key 'treshold'"):
         parse_claims(CLAIMS.format(id="x", algorithm="a", rule="at_least", extra="treshold = 1", budget=1), "t")

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from algorithms import bc_policy
 from algorithms import sequencer_env as se
 from algorithms import temporal_cortex as tc
 from conftest import CLOCK, cli, tree_digest
@@ -116,7 +117,7 @@ class ExpertHeads:
     def __call__(self, env: se.SequencerEnv):
         def motion(choice: int, obs: dict) -> np.ndarray:
             phase = fetch.Phase.HOLD if choice == se.HOLD else se.PHASES[choice]
-            return tc.reactive_bc.to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)
+            return bc_policy.to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)
 
         env.motion = motion
         return env

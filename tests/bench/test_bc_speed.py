@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from algorithms.reactive_bc import SCHEDULES, ReactiveNet, head_sizes, train_episode, trainable
+from algorithms.bc_policy import ReactiveNet
+from algorithms.reactive_bc import SCHEDULES, head_sizes, train_episode, trainable
 from harness.envs import fetch
 from harness.plugin import train_seed
 
