@@ -353,7 +353,8 @@ def hogwild(ctx: RunContext, problem: Problem[Any]) -> Iterator[tuple[int, int, 
 
         def get() -> tuple[str, int, int, Any]:
             while True:
-                ctx.tick(int(shared.counter.value))
+                # the counter's unit -> the spec's budget unit (the cortex counts decisions, its budget is episodes)
+                ctx.tick(int(shared.counter.value) * ctx.budget // budget)
                 try:
                     return shared.messages.get(timeout=POLL_S)
                 except queue.Empty:

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from harness import registry, results, runner
+from harness import registry, runner
 from harness.atomic import atomic_write_text
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
@@ -358,9 +358,10 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     from harness import export
+    from harness.results import target_runs
 
     store = Store(args.results)
-    is_run, runs = results.target_runs(args.target, store, args.profile, args.seeds)
+    is_run, runs = target_runs(args.target, store, args.profile, args.seeds)
     name = args.target if is_run else load_experiment(args.target).name
     complete = []
     for rid in runs:
