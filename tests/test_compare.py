@@ -207,6 +207,7 @@ eval_every = 10
 """
 
 
+@pytest.mark.slow  # real sweeps through the CLI, about a minute: the slow session (CI) runs it
 def test_compare_with_says_bit_identical_or_how_far_on_another_cpu(tmp_path):
     """`reproduce --compare-with`: the sweep's runs against a reference store's, as the README's first command ends."""
     exp = tmp_path / "first.toml"

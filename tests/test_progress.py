@@ -5,6 +5,8 @@ import json
 import re
 import time
 
+import pytest
+
 from conftest import cli
 from harness.progress import ProgressFile, SweepDisplay, duration, read_progress
 from harness.spec import RunSpec
@@ -108,6 +110,7 @@ a3c = { eval_episodes = 1, config = { workers = 1 } }
 """
 
 
+@pytest.mark.slow  # real sweeps through the CLI, about a minute: the slow session (CI) runs it
 def test_a_sweep_writes_plain_start_and_finish_lines_when_stderr_is_not_a_terminal(tmp_path):
     exp = tmp_path / "exp.toml"
     exp.write_text(SWEEP)
