@@ -23,7 +23,7 @@ from harness.envs import FAMILIES
 from harness.errors import InputError
 from harness.results import Run, metric_bounds, stored_runs
 from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
-from harness.stats import mean_ci, welch
+from harness.stats import difference_ci, mean_ci
 from harness.store import CHECKSUMS
 from harness.tables import format_cell, to_csv, to_markdown
 
@@ -264,8 +264,6 @@ def check_runs(baseline: Path, candidate: Path, experiment: Experiment, run_ids:
     learner whose single runs diverge on another CPU. They agree when every exact same-CPU run is
     bit-identical and no cell's difference of means excludes 0.
     """
-    from scipy import stats
-
     result = compare(baseline, candidate, experiment)
     rows = [r for r in result.rows if r.get("candidate_run") in run_ids]
     if not rows:
@@ -297,13 +295,12 @@ def check_runs(baseline: Path, candidate: Path, experiment: Experiment, run_ids:
         here = [float(cand_runs[rid].summary[metric]) for rid in runs if rid in cand_runs and _numeric(cand_runs[rid].summary.get(metric))]
         there = [float(b.summary[metric]) for b in base_runs if b.cell == cell and _numeric(b.summary.get(metric))]
         if len(here) >= 2 and len(there) >= 2:
-            diff, se, df = welch(here, there)
-            half = 0.0 if se == 0 else float(stats.t.ppf(0.975, df)) * se
-            inside = diff - half <= 0 <= diff + half
+            est = difference_ci(here, there, bounds=metric_bounds(metric))
+            inside = est.low <= 0 <= est.high
             agree = agree and inside
             line += (
                 f"; mean here {sum(here) / len(here):.4g} (n={len(here)}), there {sum(there) / len(there):.4g} (n={len(there)}),"
-                f" difference [{diff - half:.4g}, {diff + half:.4g}] {'holds' if inside else 'EXCLUDES'} 0"
+                f" difference [{est.low:.4g}, {est.high:.4g}] {'holds' if inside else 'EXCLUDES'} 0"
             )
         lines.append(line)
     kinds = {"same CPU kind" if a == b else "another CPU kind" for a, b in cpus}
