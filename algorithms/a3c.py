@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms import hogwild
+from algorithms import hogwild, hogwild_state
 from harness.envs import FAMILIES, classic, mario
 from harness.plugin import CHECKPOINT, Algorithm, InputError, RunContext, eval_seed, save_checkpoint, train_seed
 
@@ -219,22 +219,35 @@ def problem(ctx: RunContext, bonus: Any = None) -> hogwild.Problem[A3CConfig]:
 
 
 def train_with(ctx: RunContext, problem: hogwild.Problem[A3CConfig]) -> dict[str, Any]:
-    """The whole run: Hogwild training, an evaluation row at each snapshot, final weights saved."""
+    """The whole run: Hogwild training, an evaluation row at each snapshot, a checkpoint of the shared
+    weights, Adam state and counters after each (a stopped run resumes from the last), final weights saved.
+
+    A resumed run is not bit-identical to an uninterrupted one (its workers start new episodes with new
+    seeds): its first row after the resume says where it resumed (`resumed_from_step`), and so does its
+    summary (`resumed_at`, every resume's step)."""
     env = problem.make_env()
+    resume, (budget, _) = hogwild_state.resume_from(ctx), problem.schedule(ctx.spec)
+    resumed_at = resume.resumed_at if resume is not None else ()
     figures: dict[str, float] = {}
-    steps = episodes = 0
+    steps, episodes = (resume.step, resume.episodes) if resume is not None else (0, 0)
     state: dict[str, Any] = {}
-    for point, (steps, episodes, state, train) in enumerate(hogwild.hogwild(ctx, problem)):
+    note = {"resumed_from_step": resumed_at[-1]} if resumed_at else {}  # on the first row after a resume only
+    for steps, episodes, state, train in hogwild.hogwild(ctx, problem, resume):
+        point = len(ctx.metrics.rows)  # the evaluation point's index, also after a resume
 
         def record(e: int, steps: int = steps, episodes: int = episodes) -> Any:
             return ctx.rollout(e, episode=episodes, env_step=steps, note=f"evaluation episode {e}, actions sampled from the policy")
 
         figures = hogwild.evaluate(problem, env, state, eval_seed(ctx.spec.seed, point), ctx.eval_episodes, record)
-        ctx.log(episode=episodes, env_step=steps, **figures, **train)
+        ctx.log(episode=episodes, env_step=steps, **figures, **train, **note)
+        if steps < budget:  # (after the last row a stopped run redoes the last interval rather than nothing)
+            ctx.checkpoint(hogwild_state.checkpoint_state(state, steps, episodes, resumed_at))
+        note = {}
     env.close()
-    save_checkpoint(ctx.run_dir / CHECKPOINT, {"config": asdict(problem.config), **state})
+    save_checkpoint(ctx.run_dir / CHECKPOINT, {"config": asdict(problem.config), **{k: v for k, v in state.items() if k != "adam"}})
     keep = (*FAMILIES[ctx.spec.env].metric_names, "return_mean", "return_ext", "return_int")
-    return {"episodes": episodes, "env_steps": steps, **{k: figures[k] for k in keep if k in figures}}
+    noted = {"resumed_at": ",".join(map(str, resumed_at))} if resumed_at else {}  # absent from an uninterrupted run
+    return {"episodes": episodes, "env_steps": steps, **{k: figures[k] for k in keep if k in figures}, **noted}
 
 
 def train(ctx: RunContext) -> dict[str, Any]:
@@ -257,4 +270,6 @@ A3C = Algorithm(
     description="A3C (Hogwild workers, shared Adam, GAE) on Super Mario Bros 1-1, CartPole, MountainCar",
     validate=check_config,
     env_config=ENV_CONFIG,
+    resumable=True,
+    resume_exact=False,
 )

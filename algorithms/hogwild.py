@@ -12,7 +12,6 @@ updates depends on the OS scheduler.
 
 from __future__ import annotations
 
-import io
 import os
 import queue
 import traceback
@@ -28,6 +27,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from algorithms.hogwild_rows import collect, means
+from algorithms.hogwild_state import Resume, restore, snapshot, weights
 from harness.plugin import NULL_ROLLOUT, InputError, RunContext, RunSpec, exit_with_parent
 
 POLL_S = 0.25  # how often the evaluation worker looks at the training workers' health
@@ -220,20 +220,6 @@ def sync_grads(local: nn.Module, shared: nn.Module) -> None:
         sp._grad = lp.grad if lp.grad is None or lp.grad.device == sp.device else lp.grad.to(sp.device)
 
 
-def snapshot(model: nn.Module, bonus: Bonus | None) -> bytes:
-    """The weights as bytes: a queue would pass tensors as shared-memory handles, which die with their worker."""
-    state = {"model": model.state_dict()}
-    if bonus is not None:
-        state["bonus"] = bonus.module.state_dict()
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    return buf.getvalue()
-
-
-def weights(blob: bytes) -> dict[str, Any]:
-    return torch.load(io.BytesIO(blob), weights_only=True)
-
-
 @dataclass
 class Shared:
     """The objects every worker process gets (all shared memory or multiprocessing primitives)."""
@@ -246,27 +232,32 @@ class Shared:
     messages: Any  # mp.Queue to the evaluation worker
 
 
-def worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, budget: int, every: int, parent: int) -> None:
+def module_of(bonus: Bonus | None) -> nn.Module | None:
+    return None if bonus is None else bonus.module
+
+
+def worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, budget: int, every: int, parent: int, stream: int) -> None:
     """One Hogwild training worker: it reports episodes, losses, snapshots and errors on the queue, and it ends
-    with the run's process (`parent`), even when that one is killed."""
+    with the run's process (`parent`), even when that one is killed. `stream` is its rank in a fresh run; a
+    resumed run's workers take new ones (rank + workers x resumes), so no episode stream or sampling repeats."""
     exit_with_parent(parent, poll_s=POLL_S)
     try:
         torch.set_num_threads(1)
-        torch.manual_seed(seed * 1_000 + rank)
-        _train_worker(rank, seed, problem, shared, budget, every)
+        torch.manual_seed(seed * 1_000 + stream)
+        _train_worker(rank, seed, problem, shared, budget, every, stream)
         shared.messages.put(("exit", rank, 0, None))
     except Exception:
         shared.messages.put(("error", rank, 0, traceback.format_exc()))
         raise SystemExit(1) from None
 
 
-def _train_worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, budget: int, every: int) -> None:
+def _train_worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, budget: int, every: int, stream: int) -> None:
     config, dev = problem.config, problem.device
     env, local, bonus = problem.make_env(), problem.make_model().to(dev), problem.make_bonus()
     pairs: list[tuple[nn.Module, nn.Module]] = [(local, shared.model)]  # (local, shared): the policy's, the bonus's
     if bonus is not None and shared.bonus is not None:
         pairs.append((bonus.module.to(dev), shared.bonus.module))
-    obs, _ = env.reset(seed=problem.first_reset_seed(seed, rank))  # this worker's stream; the policy's sampling varies too
+    obs, _ = env.reset(seed=problem.first_reset_seed(seed, stream))  # this worker's stream; the policy's sampling varies too
     x, state = problem.inputs(obs), local.initial_state()  # each observation is turned into network input once
     ep_steps, ep_ret, ep_int = 0, 0.0, 0.0
     while not shared.stop.is_set():
@@ -323,14 +314,18 @@ def _train_worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, b
             x = problem.inputs(obs)
             state, ep_steps, ep_ret, ep_int = local.initial_state(), 0, 0.0, 0.0
         if after // every > before // every or after >= budget:
-            shared.messages.put(("snapshot", rank, after, snapshot(shared.model, shared.bonus)))
+            shared.messages.put(("snapshot", rank, after, snapshot(shared.model, module_of(shared.bonus), shared.optimizer)))
 
 
-def hogwild(ctx: RunContext, problem: Problem[Any]) -> Iterator[tuple[int, int, dict[str, Any], dict[str, float]]]:
+def hogwild(
+    ctx: RunContext, problem: Problem[Any], resume: Resume | None = None
+) -> Iterator[tuple[int, int, dict[str, Any], dict[str, float]]]:
     """Train with `problem.config.workers` Hogwild workers until the step budget is spent.
 
-    Yields (env_step, training episodes, weights snapshot, training figures since the last snapshot) at
-    step 0, each time the shared counter passes a multiple of the evaluation interval, and at the end.
+    Yields (env_step, training episodes, snapshot, training figures since the last snapshot) at step 0,
+    each time the shared counter passes a multiple of the evaluation interval, and at the end; a snapshot
+    holds the weights and the shared Adam's state. With `resume` (a checkpoint of an evaluation point)
+    training continues from its weights, Adam state and counters, and the first row is the next point's.
     A worker that raises or dies stops the run within POLL_S seconds with its error."""
     config, spec = problem.config, ctx.spec
     budget, every = problem.schedule(spec)
@@ -341,15 +336,25 @@ def hogwild(ctx: RunContext, problem: Problem[Any]) -> Iterator[tuple[int, int, 
     params = list(model.parameters()) + (list(bonus.module.parameters()) if bonus is not None else [])
     mpctx = mp.get_context("spawn")
     shared = Shared(model, bonus, SharedAdam(params, config.lr), mpctx.Value("q", 0), mpctx.Event(), mpctx.Queue())
+    if resume is not None:
+        restore(model, module_of(bonus), shared.optimizer, resume.state)
+        shared.counter.value = resume.step
+    streams = config.workers * (resume.streams if resume is not None else 0)
     procs = [
-        mpctx.Process(target=worker, args=(r, spec.seed, problem, shared, budget, every, os.getpid()), name=f"a3c-worker-{r}", daemon=True)
+        mpctx.Process(
+            target=worker,
+            args=(r, spec.seed, problem, shared, budget, every, os.getpid(), streams + r),
+            name=f"a3c-worker-{r}",
+            daemon=True,
+        )
         for r in range(config.workers)
     ]
-    initial = snapshot(model, bonus)  # before any worker can update the shared weights
+    initial = snapshot(model, module_of(bonus), shared.optimizer)  # before any worker can update the shared weights
     for p in procs:
         p.start()
     try:
-        yield 0, 0, weights(initial), {}
+        if resume is None:
+            yield 0, 0, weights(initial), {}
 
         def get() -> tuple[str, int, int, Any]:
             while True:
@@ -361,7 +366,8 @@ def hogwild(ctx: RunContext, problem: Problem[Any]) -> Iterator[tuple[int, int, 
                     _check_alive(procs, exited)
 
         exited: set[int] = set()
-        for step, finished, body, figures in collect(get, exited, len(procs), budget, problem):
+        start = (resume.step, resume.episodes) if resume is not None else (0, 0)
+        for step, finished, body, figures in collect(get, exited, len(procs), budget, problem, start):
             yield step, finished, weights(body), figures
     finally:
         shared.stop.set()

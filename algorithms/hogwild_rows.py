@@ -16,16 +16,22 @@ class TrainFigures(Protocol):
 
 
 def collect(
-    get: Callable[[], tuple[str, int, int, Any]], exited: set[int], workers: int, budget: int, problem: TrainFigures
+    get: Callable[[], tuple[str, int, int, Any]],
+    exited: set[int],
+    workers: int,
+    budget: int,
+    problem: TrainFigures,
+    start: tuple[int, int] = (0, 0),
 ) -> Iterator[tuple[int, int, bytes, dict[str, float]]]:
     """The learning curve's rows from the workers' messages (kind, rank, shared step, body), until every
-    worker has exited: (step, episodes so far, weights snapshot, training figures).
+    worker has exited: (step, episodes so far, weights snapshot, training figures). `start`: the shared
+    step and the episodes finished where training began (a resumed run's checkpoint; 0, 0 otherwise).
 
     Several workers may pass the budget (each ends the segment it started); the last row is the newest of
     their snapshots and waits until all have exited, so no episode or loss comes after it (a worker stops
     only once some worker's update has passed the budget and sent its snapshot)."""
-    tally = Tally(problem)
-    last = 0
+    tally = Tally(problem, finished=start[1])
+    last = start[0]
     final: tuple[int, bytes] | None = None
     while len(exited) < workers:
         kind, who, step, body = get()
@@ -51,11 +57,11 @@ class Tally:
     update was counted at: a row at step S has what was counted at or before S and had not been reported
     yet. Messages of different workers can arrive out of order; a late one goes into the next row."""
 
-    def __init__(self, problem: TrainFigures) -> None:
+    def __init__(self, problem: TrainFigures, finished: int = 0) -> None:
         self.problem = problem
         self.pending: list[tuple[int, str, Any]] = []
         self.taken: list[tuple[int, str, Any]] = []
-        self.finished = 0
+        self.finished = finished
 
     def add(self, kind: str, step: int, body: Any) -> None:
         self.pending.append((step, kind, body))

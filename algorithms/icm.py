@@ -129,4 +129,6 @@ A3C_ICM = Algorithm(
     description="A3C with the intrinsic curiosity module (Pathak et al. 2017) on Super Mario Bros 1-1, CartPole, MountainCar",
     validate=check_config,
     env_config=a3c.ENV_CONFIG,
+    resumable=True,
+    resume_exact=False,
 )

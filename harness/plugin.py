@@ -55,8 +55,10 @@ class Algorithm:
     default_eval_every: int | None = None  # in budget units; None: once, at the end
     default_eval_episodes: int | None = None  # None: the algorithm does not take it
     description: str = ""
-    # Whether `train` can continue from `ctx.resume` (its own last `ctx.checkpoint`) bit for bit.
+    # Whether `train` can continue from `ctx.resume` (its own last `ctx.checkpoint`), and whether the
+    # continued run is bit-identical to an uninterrupted one (A3C's is not: its workers start new episodes).
     resumable: bool = False
+    resume_exact: bool = True
     # Checks of a config beyond its types (files it names, values that must agree), run before any
     # run starts; raises harness.errors.InputError with one sentence.
     validate: Callable[[Any], None] | None = None

@@ -86,7 +86,8 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
                 raise ValueError("it belongs to another run")
             metrics = MetricsLog(folder / METRICS, keep_rows=meta["metrics_rows"], elapsed=meta["wall_s"])
             frame = int(meta.get("rollout_frame", 0))
-            notes.append(f"resumed from its checkpoint ({meta['metrics_rows']} evaluation points, {meta['wall_s']:.0f} s in)")
+            how = "" if algo.resume_exact else "; not bit for bit: the run notes where"
+            notes.append(f"resumed from its checkpoint ({meta['metrics_rows']} evaluation points, {meta['wall_s']:.0f} s in{how})")
         except (InputError, KeyError, TypeError, ValueError, OSError) as exc:
             resume = None
             notes.append(f"its checkpoint could not be used ({exc}); starting again from zero")

@@ -14,7 +14,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from algorithms import a3c, hogwild, hogwild_rows, icm
+from algorithms import a3c, hogwild, hogwild_rows, hogwild_state, icm
 from conftest import CLOCK, children, cli
 from harness.envs import mario
 
@@ -46,6 +46,23 @@ def test_shared_adam_state_is_shared_across_processes():
         assert state["step"].item() == 2.0  # both children's steps counted in the parent's state
         assert torch.all(state["exp_avg"] != 0) and torch.all(state["exp_avg_sq"] != 0)
         torch.testing.assert_close(p.detach(), p0 - 0.2)  # two Adam steps of lr on a constant gradient
+
+
+def test_a_checkpoint_restores_weights_and_adam_state_into_the_shared_tensors():
+    model = torch.nn.Linear(3, 2).share_memory()
+    optimizer = hogwild.SharedAdam(model.parameters(), lr=0.1)
+    _step_once(model, optimizer)
+    saved = hogwild_state.weights(hogwild_state.snapshot(model, None, optimizer))
+    fresh = torch.nn.Linear(3, 2).share_memory()
+    fresh_opt = hogwild.SharedAdam(fresh.parameters(), lr=0.1)
+    shared = [fresh_opt.state[p]["exp_avg"].data_ptr() for p in fresh.parameters()]
+    hogwild_state.restore(fresh, None, fresh_opt, saved)
+    for p, q in zip(model.parameters(), fresh.parameters(), strict=True):
+        torch.testing.assert_close(q.detach(), p.detach())
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            torch.testing.assert_close(fresh_opt.state[q][key], optimizer.state[p][key])
+        assert q.is_shared() and fresh_opt.state[q]["exp_avg"].is_shared()
+    assert [fresh_opt.state[p]["exp_avg"].data_ptr() for p in fresh.parameters()] == shared  # copied in place
 
 
 def test_advantages_with_lambda_one_are_n_step_returns_minus_values():

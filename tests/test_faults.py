@@ -116,6 +116,40 @@ def test_bc_run_killed_midway_resumes_to_the_same_numbers(tmp_path):
     assert without_clock(read(folder)) == without_clock(read(reference))
 
 
+A3C = ["a3c", "--env", "cartpole", "--reward", "dense", "--steps", "30000", "--eval-every", "3000", "--eval-episodes", "2",
+       "--set", "workers=1"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_a3c_run_killed_midway_continues_from_its_checkpoint_and_says_where(tmp_path):
+    """Not bit for bit (the workers start new episodes), but nothing before the checkpoint is lost or redone."""
+    res = tmp_path / "results"
+    proc = popen("run", *A3C, "--results", str(res))
+    runs = res / "runs"
+    ready = lambda: runs.exists() and any(len(metrics_rows(d)) >= 3 and (d / "checkpoint.pt").exists() for d in runs.iterdir())  # noqa: E731
+    assert kill_when(proc, ready)
+    (folder,) = runs.iterdir()
+    assert not (folder / "summary.json").exists()
+    before = metrics_rows(folder)
+    resumed = cli("run", *A3C, "--results", str(res))
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resumed from its checkpoint" in resumed.stderr and "not bit for bit" in resumed.stderr
+    rows = metrics_rows(folder)
+    kept = next(i for i, r in enumerate(rows) if r.get("resumed_from_step"))
+    assert 2 <= kept <= len(before) and [{k: v for k, v in r.items() if k != "resumed_from_step"} for r in rows[:kept]] == [
+        {k: v for k, v in r.items() if k != "resumed_from_step"} for r in before[:kept]
+    ]
+    resumed_at = int(rows[kept]["resumed_from_step"])
+    assert resumed_at == int(rows[kept - 1]["env_step"]) and int(rows[kept]["env_step"]) > resumed_at
+    assert [r["resumed_from_step"] for r in rows if r["resumed_from_step"]] == [str(resumed_at)]  # its first row only
+    steps = [int(r["env_step"]) for r in rows]
+    assert steps == sorted(steps) and steps[-1] >= 30000 and len(set(steps)) == len(steps)
+    episodes = [int(r["episode"]) for r in rows]
+    assert episodes == sorted(episodes)  # the episode count carries on
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["resumed_at"] == str(resumed_at) and summary["env_steps"] == steps[-1]
+
+
 @pytest.fixture
 def bc_run(tmp_path):
     res = tmp_path / "results"
