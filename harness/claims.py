@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections import Counter
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -53,6 +54,9 @@ class Claim:
     early: bool = False
     min_seeds: int = 2
     source: str = ""  # where the number comes from when it is not the thesis text (the author's public code)
+    # The id of a claim this one restates with another reading of one of its cells: the same rule, the
+    # cell (or the `than` cell) read as another algorithm (fig12: the thesis's "e2e" as RL, not as BC).
+    restates: str = ""
 
 
 RULES = ("value", "at_least", "at_most", "greater", "not_greater")
@@ -96,7 +100,28 @@ def parse_claims(text: str, source: str) -> list[Claim]:
             )
         except (TypeError, KeyError) as exc:
             raise InputError(f"{where} is incomplete ({exc})") from None
+    by_id = {c.id: c for c in claims}
+    for c in claims:
+        if not c.restates:
+            continue
+        original = by_id.get(c.restates)
+        if original is None or original.restates:
+            raise InputError(f"claim {c.id} of {source} restates {c.restates!r}, which is not a claim there that restates none")
+        one_cell = (c.algorithm != original.algorithm) != ((c.than or ())[:1] != (original.than or ())[:1])
+        if c.experiment != original.experiment or c.rule != original.rule or not one_cell:
+            raise InputError(
+                f"claim {c.id} of {source} must be {c.restates} (experiment, rule) with exactly one cell, its own or `than`, "
+                "read as another algorithm"
+            )
     return claims
+
+
+def reading(claim: Claim, original: Claim) -> tuple[str, str]:
+    """(the original's algorithm, the restating claim's) for the one cell the two read differently."""
+    if claim.algorithm != original.algorithm:
+        return original.algorithm, claim.algorithm
+    assert claim.than is not None and original.than is not None, "parse_claims checked it"
+    return original.than[0], claim.than[0]
 
 
 def load_claims(path: Any = THESIS) -> list[Claim]:
@@ -222,3 +247,32 @@ def claim_rows(verdicts: list[Verdict]) -> list[dict[str, Any]]:
             }
         )  # fmt: skip
     return rows
+
+
+def readings(verdicts: list[Verdict]) -> str:
+    """A sentence on the claims judged under two readings of one cell (`restates`): each reading's
+    verdicts, and which reading the numbers support (every claim read that way reproduced); '' if none."""
+    by_id = {v.claim.id: v for v in verdicts}
+    read: dict[str, dict[str, Verdict]] = {}
+    for v in verdicts:
+        original = by_id.get(v.claim.restates)
+        if original is not None:
+            a, b = reading(v.claim, original.claim)
+            read.setdefault(a, {})[original.claim.id] = original
+            read.setdefault(b, {})[v.claim.id] = v
+    if not read:
+        return ""
+    parts = []
+    for name, judged in read.items():
+        tally = ", ".join(f"{n} {k}" for k, n in Counter(v.verdict for v in judged.values()).items())
+        parts.append(f"read as `{name}`: {tally} ({', '.join(judged)})")
+    supported = [name for name, judged in read.items() if all(v.verdict == "reproduced" for v in judged.values())]
+    verdict = (
+        f"the numbers support reading it as {' and as '.join(f'`{n}`' for n in supported)}"
+        if supported
+        else "the numbers support neither reading yet"
+    )
+    return (
+        f"Claims judged under two readings of one cell: {'; '.join(parts)}. A reading is supported when every claim read "
+        f"that way is reproduced: {verdict}."
+    )

@@ -32,6 +32,7 @@ class FigureLayout:
     # panel per (env family, reward), each on its family's first metric, `baseline` on the same env as a level
     panels: str
     baseline: str | None = None  # drawn in every panel ("compare") or as a horizontal level ("env")
+    second: str | None = None  # "compare": a second baseline beside it in every panel, where the experiment has its cells
     reference: tuple[str, str] | None = None  # (algorithm, reward) drawn as a horizontal line in every panel
     stages: bool = False  # mark stage boundaries (metrics.csv's stage column)
 
@@ -40,7 +41,10 @@ LAYOUTS = {
     "fig11": FigureLayout(
         "env_step", "progress_mean", "env steps", "progress (fraction of level 1-1)", "reward", reference=("random", "none")
     ),
-    "fig12": FigureLayout("episode", "success_rate", "training episodes", "success rate", "compare", baseline="bc-e2e", stages=True),
+    # both readings of the thesis's e2e baseline, behaviour cloning and RL from the reward (DDPG + HER), in every panel
+    "fig12": FigureLayout(
+        "episode", "success_rate", "training episodes", "success rate", "compare", baseline="bc-e2e", second="ddpg-her", stages=True
+    ),
     # the sequencer's training episodes (its behaviours' own BC episodes come before and are not on the axis); bc-e2e's final
     # success after its 20000 episodes as the reference level
     "cortex": FigureLayout(
@@ -237,10 +241,17 @@ def _write_curves(er: ExperimentRuns, folder: Path) -> Path:
     # (env or None: every env, reward, algorithms drawn, title, metric, reference cell drawn as a level) per panel
     panels: list[tuple[str | None, str, list[str], str, str, tuple[str, str, str] | None]]
     reference = next((c for c in er.cells if layout.reference and (c[0], c[2]) == layout.reference), None)
+    bases: list[str] = []  # the compare layout's baselines: drawn in every panel, no panel of their own
     if layout.panels == "compare":
         baseline = layout.baseline
         assert baseline is not None, "a compare layout names its baseline"
-        panels = [(None, c[2], [baseline, c[0]], f"{c[0]} vs {baseline}", layout.y, reference) for c in er.cells if c[0] != baseline]
+        bases = [baseline]
+        if layout.second is not None and any(c[0] == layout.second for c in er.cells):
+            bases.append(layout.second)
+        # the second baseline is drawn once it has a complete run (the committed store may not have its runs yet)
+        shown = [b for b in bases if b == baseline or any(r.cell[0] == b and r.status == "complete" for r in er.runs)]
+        against = " and ".join(shown)
+        panels = [(None, c[2], [*shown, c[0]], f"{c[0]} vs {against}", layout.y, reference) for c in er.cells if c[0] not in bases]
         if not panels:  # a profile that runs the baseline alone (e2e-ablation's thesis profile, so far)
             panels = [(None, c[2], [c[0]], c[0], layout.y, reference) for c in er.cells]
     elif layout.panels == "env":
@@ -263,7 +274,7 @@ def _write_curves(er: ExperimentRuns, folder: Path) -> Path:
         for algo in algos:
             runs = [r for r in er.runs if r.cell[0] == algo and r.cell[2] == reward and only in (None, r.cell[1])]
             _draw(ax, runs, layout, algo, colours[algo], metric)
-            if layout.stages and algo != layout.baseline:
+            if layout.stages and algo not in bases:
                 seen = set()
                 for stage, at in _stage_boundaries(runs, layout.x):
                     lbl = f"{stage} begins (per seed)" if stage not in seen else None

@@ -10,7 +10,7 @@ from functools import cache
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-PACKAGES = ("rrlbench", "torch", "gymnasium", "gymnasium-robotics", "mujoco", "numpy", "pandas")
+PACKAGES = ("rrlbench", "torch", "gymnasium", "gymnasium-robotics", "mujoco", "numpy", "pandas", "stable-baselines3")
 
 
 def _git(*args: str) -> str | None:

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.atomic import atomic_write_text
-from harness.claims import CLAIM_COLUMNS, Claim, Verdict, claim_rows, judge, load_claims
+from harness.claims import CLAIM_COLUMNS, Claim, Verdict, claim_rows, judge, load_claims, readings
 from harness.envs import FAMILIES
 from harness.figures import write_figures
 from harness.results import ExperimentRuns, Run, complete_values, experiment_runs, metric_bounds
@@ -145,6 +145,8 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
             "poi", "verdict", "why", "also", "also_ours", "also_low", "also_high", "also_verdict",
         )  # fmt: skip
         parts.append(to_markdown(rows, [c for c in shown if any(r.get(c) not in (None, "") for r in rows)]))
+        if read := readings(verdicts):  # claims restated with another reading of a cell (fig12: e2e as bc-e2e or ddpg-her)
+            parts.append(read + "\n")
         measures: dict[str, list[str]] = {}
         for v in verdicts:
             measures.setdefault(f"{v.claim.plotted} (`{v.claim.metric}`)", []).append(v.claim.id)

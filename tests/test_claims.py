@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from harness.claims import Claim, judge, load_claims, parse_claims
+from harness.claims import Claim, judge, load_claims, parse_claims, readings
 from harness.errors import InputError
 from harness.results import ExperimentRuns, Run
 from harness.spec import load_experiment
@@ -103,3 +103,66 @@ def test_claim_keys_are_checked():
     with pytest.raises(InputError, match="'than' takes algorithm, reward"):
         claim('than = { algorithm = "bc-e2e", reward = "sparse", metrc = "x" }', rule="greater")
     assert math.isnan(judge(claim("threshold = 0.6"), store(E2E)).ours.mean)  # no bc-separate runs at all
+
+
+RESTATED = """
+[[claims]]
+id = "a"
+experiment = "fig12"
+section = "4.1"
+figure = "Fig. 12"
+text = "e2e reaches at least half"
+algorithm = "bc-e2e"
+reward = "sparse"
+metric = "success_rate"
+plotted = "the final evaluation"
+budget = {{ episodes = 20000 }}
+rule = "at_least"
+thesis = 0.5
+threshold = 0.5
+
+[[claims]]
+id = "b"
+experiment = "fig12"
+section = "4.1"
+figure = "Fig. 12"
+text = "e2e reaches at least half, e2e read as RL"
+algorithm = "{algorithm}"
+reward = "sparse"
+metric = "success_rate"
+plotted = "the final evaluation"
+budget = {{ episodes = 20000 }}
+rule = "{rule}"
+thesis = 0.5
+threshold = 0.5
+restates = "{restates}"
+"""
+
+
+def test_a_claim_restated_with_another_reading_says_which_reading_the_numbers_support():
+    claims = parse_claims(RESTATED.format(algorithm="ddpg-her", rule="at_least", restates="a"), "test")
+    rl = [run("ddpg-her", "sparse", s, {"success_rate": v}, ("episodes", 20000)) for s, v in enumerate([0.0, 0.01, 0.02])]
+    verdicts = [judge(c, store(E2E + rl)) for c in claims]
+    assert [v.verdict for v in verdicts] == ["reproduced", "not reproduced"]
+    assert readings(verdicts) == (
+        "Claims judged under two readings of one cell: read as `bc-e2e`: 1 reproduced (a); read as `ddpg-her`: 1 not reproduced (b). "
+        "A reading is supported when every claim read that way is reproduced: the numbers support reading it as `bc-e2e`."
+    )
+    assert readings(verdicts[:1]) == ""  # nothing restated
+    shipped = {c.id: c for c in load_claims()}
+    assert {c.restates for c in shipped.values() if c.algorithm == "ddpg-her" or (c.than or ("",))[0] == "ddpg-her"} == {
+        "fig12-e2e-60", "fig12-separate-freeze-beats-e2e", "fig12-separate-beats-e2e"
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "algorithm, rule, restates, message",
+    [
+        ("ddpg-her", "at_least", "zz", "restates 'zz', which is not a claim there"),
+        ("bc-e2e", "at_least", "a", "with exactly one cell"),  # the same cell: no other reading
+        ("ddpg-her", "at_most", "a", "with exactly one cell"),  # another rule: another claim
+    ],
+)
+def test_a_restated_claim_must_read_one_cell_otherwise(algorithm, rule, restates, message):
+    with pytest.raises(InputError, match=message):
+        parse_claims(RESTATED.format(algorithm=algorithm, rule=rule, restates=restates), "test")

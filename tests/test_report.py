@@ -26,6 +26,7 @@ STAGES = ["approach", "approach", "manipulate", "retract", "retract"]
 # mean +- 4.303 sd / sqrt(3), cut to [0, 1]: bc-e2e's [0.55, 0.65], bc-sequential-freeze's [0, 1].
 FIG12 = {
     "bc-e2e": [0.58, 0.6, 0.62],
+    "ddpg-her": [0.3, 0.4, 0.5],
     "bc-sequential": [0.0, 0.0, 0.0],
     "bc-sequential-freeze": [0.2, 0.5, 0.8],
     "bc-separate": [0.1, 0.2, None],  # seed 2 failed
@@ -39,7 +40,7 @@ def fig12_store(root: Path) -> Path:
         for seed, final in enumerate(FIG12[template.algorithm]):
             spec, _ = resolve(template, reg)
             spec = type(spec)(**{**spec.to_dict(), "seed": seed})
-            stages = ["e2e"] * 5 if template.algorithm == "bc-e2e" else STAGES
+            stages = {"bc-e2e": ["e2e"] * 5, "ddpg-her": None}.get(template.algorithm, STAGES)  # ddpg-her: no stages
             rows = fetch_rows([0.0, 0.5, 1.0, 0.3, final or 0.0], stages=stages)
             status = "failed" if final is None else "complete"
             write_run(root, spec, rows, {"success_rate": final}, status=status)
@@ -96,7 +97,7 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     assert (frz["n_seeds"], frz["n_missing"], frz["ci_low"], frz["ci_high"]) == ("2", "1", "1", "1")
     assert "s2 missing" in frz["not_complete"]
     runs = read(tables / "per_run.csv")
-    assert len(runs) == 15 and list(runs[0])[: len(PER_RUN_FIRST)] == list(PER_RUN_FIRST)
+    assert len(runs) == 18 and list(runs[0])[: len(PER_RUN_FIRST)] == list(PER_RUN_FIRST)
     status = {(r["algorithm"], r["seed"]): r["status"] for r in runs}
     assert status[("bc-separate", "2")] == "failed" and status[("bc-separate-freeze", "2")] == "missing"
     text = (root / "REPORT.md").read_text()
@@ -112,6 +113,10 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     claims = {r["claim"]: r for r in read(tables / "claims.csv")}
     assert claims["fig12-e2e-60"]["verdict"] == "inconclusive at this budget"
     assert "bc-e2e ran 8 episodes, the claim is about 20000 episodes" in claims["fig12-e2e-60"]["why"]
+    # e2e read both ways: each restated claim judged beside its original, and which reading the numbers support
+    assert "ddpg-her ran 8 episodes, the claim is about 20000 episodes" in claims["fig12-e2e-60-ddpg-her"]["why"]
+    assert "read as `bc-e2e`: " in text and "(fig12-e2e-60, fig12-separate-freeze-beats-e2e, fig12-separate-beats-e2e)" in text
+    assert "read as `ddpg-her`: " in text and "the numbers support neither reading yet" in text
     # A report is rebuilt the same: byte-identical tables, the runs untouched.
     runs_before = tree_digest(root / "runs")
     before = tree_digest(root / "tables")

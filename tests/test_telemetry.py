@@ -229,7 +229,8 @@ def test_committed_runs_keep_their_ids():
         spec = RunSpec(**json.loads((folder / "spec.json").read_text())["spec"])
         assert run_id(spec) == folder.name
     reg = registry.load()
-    specs = [resolve(s, reg)[0] for s in load_experiment("fig12").runs("thesis")]
+    # ddpg-her's thesis runs (about 4 h a seed on one core) are not in the committed store yet
+    specs = [resolve(s, reg)[0] for s in load_experiment("fig12").runs("thesis") if s.algorithm != "ddpg-her"]
     assert {o.status for o in runner.stored(specs, str(results))} == {"skipped"}
 
 
