@@ -19,14 +19,22 @@ EXPERIMENTS = tuple(sorted(p.stem for p in Path(__file__).parent.joinpath("harne
 
 
 def install(session: nox.Session) -> None:
-    session.install("-c", "constraints.txt", "-e", ".[dev,ray,export]")
+    """The project with every extra, pinned; under `nox --no-venv` (CI reuses the tests session's
+    environment for the sessions after it) into the interpreter nox runs in."""
+    args = ("-c", "constraints.txt", "-e", ".[dev,ray,export]")
+    if session.venv_backend == "none":
+        session.run("python", "-m", "pip", "install", "--quiet", *args)
+    else:
+        session.install(*args)
 
 
 @nox.session(python=PYTHON)
 def tests(session: nox.Session) -> None:
     """The whole default test suite (benchmarks excluded: `bench` runs them)."""
     install(session)
-    session.run("pytest", *session.posargs)
+    # Two test processes, a file each at a time (module fixtures stay made once): most tests wait on
+    # one single-threaded run in a subprocess, so two at a time halve the wall time on 2 cores.
+    session.run("pytest", "-n", "2", "--dist", "loadfile", *session.posargs)
 
 
 @nox.session(python=PYTHON)
@@ -47,12 +55,14 @@ def lint(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def smoke(session: nox.Session) -> None:
-    """Every experiment's smoke profile into a throwaway store: the CLI end to end, in minutes."""
+    """Every experiment's smoke profile into a throwaway store: the CLI end to end, in minutes; then
+    that store judged against the golden one, as `regress` does (so CI sweeps the smoke runs once)."""
     install(session)
     with tempfile.TemporaryDirectory(prefix="rrlbench-smoke-") as tmp:
         for _pass in ("runs", "skips every finished run"):
             for experiment in EXPERIMENTS:
                 session.run("rrlbench", "reproduce", experiment, "--profile", "smoke", "--results", tmp)
+        session.run("python", "-m", "harness.regress", "--fresh", tmp)
 
 
 @nox.session(python=PYTHON)

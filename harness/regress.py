@@ -3,7 +3,8 @@
 CI's guard that a change has not moved a result (`nox -s regress`): a fresh store is made by the same
 sweep that made `results/golden/` (each experiment's `smoke` profile), then `compare` judges it run
 by run with the experiment's `[tolerances]`, strictly (a run on one side only also counts).
-`--regenerate` rebuilds the golden store instead (its diff is reviewed like code).
+`--regenerate` rebuilds the golden store instead (its diff is reviewed like code); `--fresh DIR` judges
+a store the smoke sweeps already made (`nox -s smoke` runs them once through the CLI, then this).
 """
 
 from __future__ import annotations
@@ -78,6 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--regenerate", action="store_true", help="rebuild the golden store's runs of these experiments instead of comparing"
     )
+    parser.add_argument(
+        "--fresh",
+        type=Path,
+        help="compare the runs already in this store (made by the same smoke sweeps, e.g. `nox -s smoke`'s) instead of rerunning them",
+    )
     args = parser.parse_args(argv)
     try:
         experiments = [load_experiment(e) for e in args.experiments]
@@ -87,11 +93,13 @@ def main(argv: list[str] | None = None) -> int:
             worst = max(reproduce(exp, args.golden, args.workers) for exp in experiments)
             shutil.rmtree(args.golden / REBUILT, ignore_errors=True)  # retrained copies of runs kept without checkpoints
             return worst
+        if args.fresh is not None and not (args.fresh / "runs").is_dir():
+            raise InputError(f"--fresh {args.fresh} holds no runs/ folder: it is not a results store")
         with tempfile.TemporaryDirectory(prefix="rrlbench-regress-") as tmp:
-            fresh = Path(tmp) / "fresh"
+            fresh = args.fresh or Path(tmp) / "fresh"
             worst = 0
             for exp in experiments:
-                rc = reproduce(exp, fresh, args.workers)
+                rc = 0 if args.fresh else reproduce(exp, fresh, args.workers)
                 if rc:
                     print(f"regress: the {exp.name} smoke sweep failed", file=sys.stderr)
                     worst = max(worst, rc)

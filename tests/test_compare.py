@@ -162,6 +162,25 @@ def test_regress_fails_when_a_bc_plugin_learning_rate_changes(tmp_path):
     assert "changed" in moved.stdout and "spec differs: config.lr" in moved.stdout and "regress: tiny: MOVED" in moved.stderr
 
 
+def test_regress_judges_a_store_the_smoke_sweeps_already_made_with_fresh(tmp_path):
+    """`--fresh STORE` compares without rerunning: the golden store's own copy is unchanged, a copy
+    missing one run has moved, and a folder that is no store is one sentence and exit 2."""
+    golden = tmp_path / "golden"
+    shutil.copytree(REPO / "results" / "golden", golden)
+    fresh = tmp_path / "fresh"
+    shutil.copytree(golden, fresh)
+    same = regress("--golden", str(golden), "--experiments", "fig12", "--fresh", str(fresh))
+    assert same.returncode == 0, same.stdout + same.stderr
+    assert "regress: fig12: unchanged" in same.stderr
+    shutil.rmtree(next((fresh / "runs").glob("ddpg-her_*")))
+    moved = regress("--golden", str(golden), "--experiments", "fig12", "--fresh", str(fresh))
+    assert moved.returncode == 1 and "regress: fig12: MOVED" in moved.stderr, moved.stdout + moved.stderr
+    empty = regress("--golden", str(golden), "--experiments", "fig12", "--fresh", str(tmp_path / "nowhere"))
+    assert empty.returncode == 2 and "Traceback" not in empty.stderr
+    sentence = f"regress: error: --fresh {tmp_path / 'nowhere'} holds no runs/ folder: it is not a results store"
+    assert empty.stderr.strip().splitlines() == [sentence]
+
+
 def test_exact_runs_from_another_cpu_are_judged_with_the_other_cpu_tolerance(stores, tmp_path):
     """random s2 differs by 0.02: `changed` on one CPU, `within tolerance` (0.05) when made on another."""
     base, _ = stores
