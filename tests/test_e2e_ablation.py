@@ -192,6 +192,10 @@ def test_the_experiment_has_one_cell_per_variant():
     exp = load_experiment("e2e-ablation")
     assert [c[0] for c in exp.cells()][:3] == ["bc-e2e:default", "bc-e2e:gripper-scripted", "bc-e2e:data-expert"]
     quick = exp.runs("quick")
-    assert len(quick) == 8 * 3 and {s.config.get("gripper") for s in quick} == {None, "scripted"}
+    assert len(quick) == 9 * 3 and {s.config.get("gripper") for s in quick} == {None, "scripted"}
     ids = {run_id(resolve(s, registry.load())[0]) for s in quick}
-    assert len(ids) == 24  # every variant a run of its own
+    assert len(ids) == 27  # every variant a run of its own
+    combined = [s for s in quick if s.variant == "phase-input-replay"]
+    assert {(s.config["phase_input"], s.config["replay"], s.config["batch"]) for s in combined} == {(True, True, 64)}
+    thesis = dict.fromkeys(s.variant for s in exp.runs("thesis", seeds=1))
+    assert list(thesis) == ["default", "phase-input", "phase-input-replay"]
