@@ -4,6 +4,7 @@ A claim names a cell, the measure the thesis plotted (its `metric`), a budget an
 applies the rule to the 95% interval over seeds (Student-t of a mean, Welch of a difference: see
 harness.stats) and says which numbers decided it. A claim may name a second measure (`also`) that
 the harness has for the same cell: it is judged by the same rule and shown beside, never instead.
+A run longer than the claim's budget is judged on its curve at the budget, not on its last value.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from importlib import resources
 from typing import Any
 
 from harness.errors import InputError
-from harness.results import ExperimentRuns, complete_values, metric_bounds
+from harness.results import ExperimentRuns, metric_bounds, value_at_budget
 from harness.stats import LOW_N, NAN, Estimate, difference_ci, improvement, mean_ci
 
 THESIS = resources.files("baselines") / "thesis.toml"
@@ -195,12 +196,16 @@ def judge(claim: Claim, er: ExperimentRuns, metric: str = "") -> Verdict:
     cells = [(claim.algorithm, claim.reward, metric)]
     if claim.than:
         cells.append((*claim.than, claim.than_metric or metric))
-    groups = []
+    groups, read_off = [], []
     for algorithm, reward, m in cells:
         runs = er.find_cell(algorithm, reward)
         if not runs:
             return Verdict(claim, NAN, "inconclusive", f"the experiment has no {algorithm} ({reward}) runs under profile {er.profile}")
-        vals = complete_values(runs, m)
+        at_budget = [value_at_budget(r, m, claim.budget_unit, claim.budget) for r in runs]
+        vals = [v for v, _ in at_budget if v is not None]
+        if any(off for _, off in at_budget):
+            ran = f"{runs[0].budget[1]}-{claim.budget_unit}"
+            read_off.append(f"{algorithm} read at {claim.budget} {claim.budget_unit} on the curves of its {ran} runs")
         if len(vals) < claim.min_seeds:
             why = f"{algorithm} ({reward}) has {len(vals)} complete run(s) with {m} of {len(runs)}; needs {claim.min_seeds}"
             return Verdict(claim, mean_ci(vals, metric_bounds(m)), "inconclusive", why)
@@ -211,6 +216,8 @@ def judge(claim: Claim, er: ExperimentRuns, metric: str = "") -> Verdict:
     else:
         est, poi = mean_ci(groups[0][1], metric_bounds(metric)), NAN
     verdict, why = _decide(claim.rule, est, claim)
+    if read_off:
+        why += f"; {'; '.join(read_off)}"
     if claim.than and not math.isnan(est.p):
         why += f"; permutation p = {est.p:.3g}" + (" (the smallest possible at these seeds)" if est.p <= est.p_min + 1e-12 else "")
     also = judge(claim, er, claim.also) if claim.also and metric == claim.metric else None

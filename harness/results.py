@@ -91,6 +91,31 @@ def complete_values(runs: list[Run], metric: str) -> list[float]:
     return [float(r.summary[metric]) for r in runs if r.status == "complete" and isinstance(r.summary.get(metric), (int, float))]
 
 
+CURVE_AXIS = {"episodes": "episode", "steps": "env_step"}  # the metrics.csv column a budget unit is counted in
+
+
+def value_at_budget(run: Run, metric: str, unit: str, budget: int) -> tuple[float | None, bool]:
+    """(the metric of a complete run after `budget` of `unit`, whether it was read off the run's curve).
+
+    A run no longer than the budget (or stopped before it, or without the metric on its curve) gives
+    its summary figure; a longer run gives its curve's last evaluation of the metric at or before the
+    budget (None where it has none there), so that a run of 20000 episodes is not judged at 20000 for
+    a claim about 5000."""
+    value = run.summary.get(metric)
+    summary = float(value) if run.status == "complete" and isinstance(value, (int, float)) else None
+    ran_unit, ran = run.budget
+    if summary is None or ran_unit != unit or ran is None or ran <= budget:
+        return summary, False
+    curve = run.metrics()
+    axis = CURVE_AXIS[unit]
+    if metric not in curve.columns or axis not in curve.columns:
+        return summary, False
+    if curve[axis].max() <= budget:
+        return summary, False  # the run stopped (its schedule done) before the claim's budget
+    upto = curve[(curve[axis] <= budget) & curve[metric].notna()]
+    return (float(upto[metric].iloc[-1]) if len(upto) else None), True
+
+
 def _template_matches(template: RunSpec, spec: dict[str, Any]) -> bool:
     """Whether a stored spec has every setting the profile gives (when the plugin is not installed here)."""
     for key in ("algorithm", "env", "reward", "episodes", "steps", "eval_every", "eval_episodes"):

@@ -166,3 +166,25 @@ def test_a_claim_restated_with_another_reading_says_which_reading_the_numbers_su
 def test_a_restated_claim_must_read_one_cell_otherwise(algorithm, rule, restates, message):
     with pytest.raises(InputError, match=message):
         parse_claims(RESTATED.format(algorithm=algorithm, rule=rule, restates=restates), "test")
+
+
+def test_a_run_longer_than_the_claim_is_judged_on_its_curve_at_the_budget(tmp_path):
+    """bc-e2e at 20000 episodes judged for a 7500-episode claim: the curve at 7500, not the last value."""
+
+    def long_run(seed: int, curve: list[tuple[int, float]], episodes: int = 20000) -> Run:
+        folder = tmp_path / f"s{seed}_{episodes}_{len(curve)}"
+        folder.mkdir()
+        rows = "".join(f"{e},{e * 50},{v}\n" for e, v in curve)
+        (folder / "metrics.csv").write_text("episode,env_step,success_rate\n" + rows)
+        spec = {"algorithm": "bc-e2e", "env": "fetch-pick-place", "reward": "sparse", "seed": seed, "episodes": episodes}
+        return Run(f"e2e{seed}_{episodes}", spec, "complete", {"success_rate": curve[-1][1]}, folder=folder)
+
+    curve = [(0, 0.0), (5000, 0.01), (7400, 0.02), (10000, 0.7), (20000, 0.8)]
+    c = claim("threshold = 0.6", metric="success_rate", algorithm="bc-e2e")
+    v = judge(c, store([long_run(s, curve) for s in range(3)]))
+    assert v.verdict == "not reproduced" and v.ours.mean == pytest.approx(0.02), v.why
+    assert "bc-e2e read at 7500 episodes on the curves of its 20000-episodes runs" in v.why
+    # a run of the claim's own budget, and one that stopped (its schedule done) before it, give their summaries
+    for episodes, stop in ((7500, curve[:3] + [(7500, 0.9)]), (20000, curve[:2] + [(6000, 0.9)])):
+        v = judge(c, store([long_run(s, stop, episodes) for s in range(3)]))
+        assert v.ours.mean == pytest.approx(0.9) and "read at" not in v.why
