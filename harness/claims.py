@@ -204,8 +204,8 @@ def judge(claim: Claim, er: ExperimentRuns, metric: str = "") -> Verdict:
         at_budget = [value_at_budget(r, m, claim.budget_unit, claim.budget) for r in runs]
         vals = [v for v, _ in at_budget if v is not None]
         if any(off for _, off in at_budget):
-            ran = f"{runs[0].budget[1]}-{claim.budget_unit}"
-            read_off.append(f"{algorithm} read at {claim.budget} {claim.budget_unit} on the curves of its {ran} runs")
+            length = f"{runs[0].budget[1]}-{claim.budget_unit}"
+            read_off.append(f"{algorithm} read at {claim.budget} {claim.budget_unit} on the curves of its {length} runs")
         if len(vals) < claim.min_seeds:
             why = f"{algorithm} ({reward}) has {len(vals)} complete run(s) with {m} of {len(runs)}; needs {claim.min_seeds}"
             return Verdict(claim, mean_ci(vals, metric_bounds(m)), "inconclusive", why)
