@@ -140,6 +140,29 @@ def test_live_ram_steps_exactly_like_the_packages_ram_copy():
     env.close()
 
 
+def test_grey_through_the_table_is_gymnasiums_grey_bit_for_bit():
+    """mario.Grey looks every pixel up in a table of gymnasium's own float64 grey: the same stacked
+    observations as with GrayscaleObservation in its place, on real frames of two episodes (one
+    emulator, each episode from the restored start state), and on 2^16 random colours."""
+    import gymnasium as gym
+
+    env = mario.make_env("dense")
+    outer = env
+    while not isinstance(outer.env, mario.Grey):
+        outer = outer.env
+    grey, policies = outer.env, (scripted, lambda n: (n * 7919) % 7)
+    ours = [trace(env, p) for p in policies]
+    outer.env = gym.wrappers.GrayscaleObservation(grey.env)
+    stock = [trace(env, p) for p in policies]
+    for a, b in zip(ours, stock, strict=True):
+        assert len(a) == len(b) > 30
+        for x, y in zip(a[:-1], b[:-1], strict=True):
+            assert x[0].dtype == y[0].dtype == np.uint8 and np.array_equal(x[0], y[0])
+    env.close()
+    colours = np.random.default_rng(0).integers(0, 256, (1 << 16, 1, 3), dtype=np.uint8)
+    assert np.array_equal(grey.observation(colours), outer.env.func(colours))
+
+
 def test_every_emulator_starts_from_the_same_state():
     """Envs alive together, and one made after they closed, reset to the same emulator state and
     play the same inputs identically (cynes' own boot differs between instances: mario_start.py)."""

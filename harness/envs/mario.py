@@ -12,6 +12,7 @@ with START_X = 40 (Mario's x at reset) and END_X = 3266 (the end of 1-1, as in t
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass
 from typing import Any, SupportsFloat
@@ -118,6 +119,44 @@ class NoReward(gym.RewardWrapper):
         return 0.0
 
 
+GREY_WEIGHTS = np.array([0.2125, 0.7154, 0.0721])  # gymnasium's GrayscaleObservation: sum of weighted channels, truncated
+
+
+def grey_exact(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 -> (...) uint8 exactly as gymnasium's GrayscaleObservation computes it (float64)."""
+    return np.sum(np.multiply(rgb, GREY_WEIGHTS), axis=-1).astype(np.uint8)
+
+
+@functools.cache
+def grey_table() -> np.ndarray:
+    """grey_exact of every 24-bit colour, indexed by (r << 16) | (g << 8) | b (16 MiB, built once a process).
+
+    Each entry is computed by `grey_exact` itself, a block of colours at a time, so a lookup gives
+    the stock wrapper's value bit for bit, at a fifth of its time per frame (results/BENCH.md)."""
+    table = np.empty(1 << 24, dtype=np.uint8)
+    block = np.arange(1 << 20, dtype=np.uint32)
+    rgb = np.empty((1 << 20, 3), dtype=np.uint8)
+    for start in range(0, 1 << 24, 1 << 20):
+        colour = block + start
+        rgb[:, 0], rgb[:, 1], rgb[:, 2] = colour >> 16, (colour >> 8) & 0xFF, colour & 0xFF
+        table[start : start + (1 << 20)] = grey_exact(rgb)
+    return table
+
+
+class Grey(gym.ObservationWrapper):
+    """RGB (H, W, 3) -> grey (H, W) uint8: gymnasium's GrayscaleObservation, through `grey_table`."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        h, w, _ = env.observation_space.shape  # type: ignore[misc]
+        self.observation_space = gym.spaces.Box(0, 255, (h, w), np.uint8)
+        self.table = grey_table()
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        r, g, b = (observation[..., i].astype(np.uint32) for i in range(3))
+        return self.table[(r << 16) | (g << 8) | b]
+
+
 REWARD_WRAPPERS: dict[str, type[gym.Wrapper]] = {"dense": DenseReward, "sparse": SparseReward, "none": NoReward}
 
 
@@ -143,7 +182,7 @@ def make_env(reward: str, pre: Preprocess = Preprocess()) -> gym.Env:
         env = gym.wrappers.MaxAndSkipObservation(env, skip=pre.frame_skip)
     env = Progress(env, pre.stall_steps)
     env = REWARD_WRAPPERS[reward](env)
-    env = gym.wrappers.GrayscaleObservation(env)
+    env = Grey(env)
     env = gym.wrappers.ResizeObservation(env, (pre.size, pre.size))
     env = gym.wrappers.FrameStackObservation(env, pre.frame_stack)
     return gym.wrappers.RecordEpisodeStatistics(env)
