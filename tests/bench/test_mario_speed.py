@@ -56,7 +56,7 @@ def _train(algorithm: str, workers: int, steps: int) -> float:
     problem = a3c.Problem("dense", config, bonus)
     spec = RunSpec(algorithm, mario.FAMILY, "dense", 0, steps=steps * workers, eval_every=steps * workers)
     start = time.perf_counter()
-    for _ in hogwild.hogwild(SimpleNamespace(spec=spec), problem):
+    for _ in hogwild.hogwild(SimpleNamespace(spec=spec, budget=spec.budget[1], tick=lambda done: None), problem):
         pass
     return time.perf_counter() - start
 
