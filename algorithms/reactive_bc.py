@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms import e2e_parts
+from algorithms import bc_update, e2e_parts
 from algorithms.bc_policy import E2E, LearnedController, ReactiveNet, evaluate, head_width, label, learns, to_action
 from harness.envs import fetch
 from harness.envs.fetch import Phase
@@ -141,14 +141,12 @@ def train_episode(
     while not done:
         phase = tracker.update(obs)
         if learns(stage, phase):
-            out = net(torch.from_numpy(fetch.policy_input(obs)), stage)
-            loss = nn.functional.mse_loss(out, torch.from_numpy(label(stage, phase, obs)))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            loss_sum += loss.item()
+            out, loss = bc_update.update(
+                net, stage, torch.from_numpy(fetch.policy_input(obs)), torch.from_numpy(label(stage, phase, obs)), opt
+            )
+            loss_sum += loss
             learned += 1
-            action = to_action(phase, out.detach().numpy(), stage == E2E)
+            action = to_action(phase, out.numpy(), stage == E2E)
         else:
             action = helper.action(phase, obs)
         obs, _, terminated, truncated, _ = env.step(action)
@@ -179,19 +177,15 @@ def train_e2e_episode(
             net.norm.observe(raw)
         x = net.standardise(torch.from_numpy(raw))
         if replay is None:
-            out = net(x, E2E)
-            loss = nn.functional.mse_loss(out, torch.from_numpy(target))
-            mine = out.detach().numpy()
+            out, loss = bc_update.update(net, E2E, x, torch.from_numpy(target), opt)
+            mine = out.numpy()
         else:
             with torch.no_grad():
                 mine = net(x, E2E).numpy()
             replay.add(raw, target)
             xb, yb = replay.sample(rng, config.batch)
-            loss = nn.functional.mse_loss(net(net.standardise(xb), E2E), yb)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        loss_sum += loss.item()
+            _, loss = bc_update.update(net, E2E, net.standardise(xb), yb, opt)
+        loss_sum += loss
         stats.add(phase, mine, target)
         if config.data == "expert" or (config.data == "dagger" and rng.random() < beta):
             action = to_action(phase, fetch.scripted_motion(phase, obs), e2e=False)

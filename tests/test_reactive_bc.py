@@ -192,3 +192,40 @@ def test_checkpoints_hold_plain_values_and_tensors_only(finished):
     assert data["progress"]["episodes"] == data["episodes"] and data["resume_meta"]["metrics_rows"] == 4
     stage = torch.load(ckpt.parent / "stage-approach.pt", weights_only=True)
     assert json.dumps({k: v for k, v in stage.items() if k != "model"})
+
+
+@pytest.mark.parametrize(
+    ("width", "batch", "frozen", "phase_input"),
+    [(4, 0, False, False), (3, 0, True, False), (4, 64, False, True), (3, 7, True, True)],
+)
+def test_the_hand_written_update_is_autograds_and_adams_bit_for_bit(width, batch, frozen, phase_input):
+    """bc_update.update against loss.backward() + Adam(fused=True).step() on a copy of the same net:
+    the same outputs, losses, weights and optimizer state after every one of 40 steps, one sample or a
+    minibatch, features trained or frozen (only the head in the optimizer)."""
+    import copy
+
+    from algorithms import bc_update
+
+    torch.manual_seed(0)
+    nets = [ReactiveNet({"h": width}, phase_input=phase_input)]
+    nets.append(copy.deepcopy(nets[0]))
+    opts = [
+        torch.optim.Adam(list(n.heads["h"].parameters()) + ([] if frozen else list(n.features.parameters())), lr=1e-3, fused=True)
+        for n in nets
+    ]
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        shape = (batch, nets[0].in_dim) if batch else (nets[0].in_dim,)
+        x = torch.from_numpy(rng.normal(size=shape).astype(np.float32))
+        y = torch.from_numpy(rng.uniform(-1, 1, size=shape[:-1] + (width,)).astype(np.float32))
+        out = nets[0](x, "h")
+        loss = torch.nn.functional.mse_loss(out, y)
+        opts[0].zero_grad(set_to_none=True)
+        loss.backward()
+        opts[0].step()
+        mine, my_loss = bc_update.update(nets[1], "h", x, y, opts[1])
+        assert torch.equal(out.detach(), mine) and loss.item() == my_loss
+    for a, b in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(opts[0].state_dict()["state"].values(), opts[1].state_dict()["state"].values(), strict=True):
+        assert all(torch.equal(a[k], b[k]) for k in ("step", "exp_avg", "exp_avg_sq"))
