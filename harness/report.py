@@ -17,7 +17,7 @@ from typing import Any
 from harness.atomic import atomic_write_text
 from harness.claims import CLAIM_COLUMNS, Claim, Verdict, claim_rows, judge, load_claims, readings
 from harness.envs import FAMILIES
-from harness.figures import write_figures
+from harness.figures import LAYOUTS, write_figures
 from harness.results import ExperimentRuns, Run, complete_values, experiment_runs, metric_bounds
 from harness.spec import Experiment
 from harness.stats import BOOTSTRAP_MIN_N, LOW_N, difference_ci, improvement, iqm_ci, mean_ci
@@ -109,6 +109,28 @@ def pair_rows(er: ExperimentRuns) -> list[dict[str, Any]]:
     return rows
 
 
+def against_baseline(er: ExperimentRuns, baseline: str | None) -> str:
+    """For an experiment of grid variants drawn against a baseline variant: each variant's difference
+    of means from it on the curve's measure (Welch 95% interval, one-sided permutation p of the
+    variant above the baseline), largest first; '' for other experiments or without two seeds a side."""
+    cells = {c[0]: c for c in er.cells}
+    if baseline not in cells or not any(":" in label for label in cells):
+        return ""
+    family = FAMILIES.get(cells[baseline][1])
+    metric = family.metric_names[0] if family else "success_rate"
+    base = complete_values(_cell_runs(er, cells[baseline]), metric)
+    effects = []
+    for label, cell in cells.items():
+        vals = complete_values(_cell_runs(er, cell), metric)
+        if label != baseline and len(vals) >= 2 and len(base) >= 2:
+            d = difference_ci(vals, base, bounds=metric_bounds(metric))
+            effects.append((d.mean, f"`{label}` {d.mean:+.2f} [{d.low:.2f}, {d.high:.2f}] (p = {d.p:.2g}, n = {len(vals)})"))
+    if not effects:
+        return ""
+    listed = "; ".join(text for _, text in sorted(effects, key=lambda e: -e[0]))
+    return f"Against the baseline `{baseline}` (final `{metric}`, difference of means over seeds, Welch 95% interval): {listed}.\n"
+
+
 def provenance_lines(er: ExperimentRuns) -> list[str]:
     """Where the numbers came from: budgets, seeds, versions, commits, machines of the complete runs."""
     done = [r for r in er.runs if r.status == "complete"]
@@ -159,6 +181,8 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
             f"U/(n m); low n: fewer than {LOW_N} seeds. `also`: the claim's second measure, judged by the same rule, beside.\n"
         )
     parts += ["### Results over seeds\n", to_markdown(aggregate, agg_cols)]
+    if effects := against_baseline(er, LAYOUTS[exp.judged_as].baseline if exp.judged_as in LAYOUTS else None):
+        parts.append(effects)
     bad = [r for r in er.runs if r.status != "complete"]
     parts.append("### Runs not complete\n")
     parts.append(

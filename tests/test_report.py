@@ -292,3 +292,21 @@ def test_profiles_naming_the_same_specs_resolve_to_the_default_profile():
     exp = load_experiment("references")
     assert exp.default_profile == "quick"
     assert experiment_runs(Path(__file__).parents[1] / "results", exp).profile == "quick"
+
+
+def test_an_ablation_report_gives_each_variant_against_the_baseline_largest_first(tmp_path):
+    """e2e-ablation's section says, from the runs, how far each variant's final success is from the
+    baseline variant's (Welch interval, permutation p), largest first."""
+    from harness.report import report_experiment
+
+    exp = load_experiment("e2e-ablation")
+    values = {"default": [0.0, 0.02], "phase-input": [0.5, 0.7], "replay": [0.01, 0.05]}
+    for template in exp.runs("smoke", seeds=2):
+        spec, _ = resolve(template, registry.load())
+        v = values.get(template.variant, [0.0, 0.0])[spec.seed]
+        write_run(tmp_path, spec, fetch_rows([0.0, v]), {"success_rate": v})
+    report_experiment(tmp_path, exp, "smoke")
+    text = (tmp_path / "REPORT.md").read_text()
+    line = next(x for x in text.splitlines() if x.startswith("Against the baseline `bc-e2e:default`"))
+    assert line.index("`bc-e2e:phase-input` +0.59 [") < line.index("`bc-e2e:replay` +0.02 [") < line.index("`bc-e2e:normalise` -0.01")
+    assert "(p = 0.17, n = 2)" in line  # 2 against 2 seeds: the smallest permutation p is 1/6
