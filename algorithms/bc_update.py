@@ -23,7 +23,7 @@ _MEAN = 1  # torch's Reduction::Mean
 
 
 def update(net: ReactiveNet, head: str, x: torch.Tensor, target: torch.Tensor, opt: torch.optim.Optimizer) -> tuple[torch.Tensor, float]:
-    """One Adam step on the MSE of `net(x, head)` against `target` (x: (28,) or (batch, 28)).
+    """One Adam step on the MSE of `net(x, head)` against `target` (x: (inputs,) or (batch, inputs)).
 
     Trains the parameters `opt` holds: the head, and the feature layers unless they are frozen
     (not in `opt`). Returns (the output before the step, detached; the loss)."""
