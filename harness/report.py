@@ -119,10 +119,12 @@ def against_baseline(er: ExperimentRuns, baseline: str | None) -> str:
     family = FAMILIES.get(cells[baseline][1])
     metric = family.metric_names[0] if family else "success_rate"
     base = complete_values(_cell_runs(er, cells[baseline]), metric)
+    if len(base) < 2:
+        return ""
     effects = []
     for label, cell in cells.items():
         vals = complete_values(_cell_runs(er, cell), metric)
-        if label != baseline and len(vals) >= 2 and len(base) >= 2:
+        if label != baseline and len(vals) >= 2:
             d = difference_ci(vals, base, bounds=metric_bounds(metric))
             effects.append((d.mean, f"`{label}` {d.mean:+.2f} [{d.low:.2f}, {d.high:.2f}] (p = {d.p:.2g}, n = {len(vals)})"))
     if not effects:
