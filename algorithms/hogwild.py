@@ -126,15 +126,20 @@ def actor_critic_loss(
     return loss, {"loss_policy": policy.item(), "loss_value": value.item(), "entropy": entropy.mean().item()}
 
 
+class BonusSegment(Protocol):
+    """The bonus's one pass over a segment's frames (n + 1 of them for n transitions)."""
+
+    @property
+    def rewards(self) -> torch.Tensor: ...  # (n,), detached
+    def loss(self, policy_loss: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]: ...
+
+
 class Bonus(Protocol):
     """An exploration bonus trained with the policy (ICM): its module lives in shared memory."""
 
     @property
     def module(self) -> nn.Module: ...
-    def rewards(self, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor: ...
-    def loss(
-        self, policy_loss: torch.Tensor, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor
-    ) -> tuple[torch.Tensor, dict[str, float]]: ...
+    def segment(self, frames: torch.Tensor, actions: torch.Tensor) -> BonusSegment: ...  # frames (n + 1, ...), actions (n,)
     def replace_extrinsic(self) -> bool: ...  # True: the bonus replaces the env's reward instead of adding to it
     def clip_apart(self) -> bool: ...  # True: its gradient norm is clipped apart from the policy's (Pathak et al.)
 
@@ -284,16 +289,16 @@ def _train_worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, b
         steps = len(actions)
         ep_steps += steps
         acts, r = torch.tensor(actions, device=dev), torch.tensor(rewards, device=dev)
-        obs_t, next_t = torch.cat(seg_obs), torch.cat(seg_next)
-        if bonus is not None:
-            r_int = bonus.rewards(obs_t, next_t, acts)
+        if bonus is not None:  # s_t+1 of each step is s_t of the next: the segment's frames and its last next one
+            curious = bonus.segment(torch.cat((*seg_obs, seg_next[-1])), acts)
+            r_int = curious.rewards
             ep_int += float(r_int.sum())
             r = r_int if bonus.replace_extrinsic() else r + r_int
         values = torch.cat(values_l)
         adv = advantages(r, values.detach(), bootstrap(local, x, state, terminated), config.gamma, config.gae_lambda)
         loss, stats = actor_critic_loss(torch.cat(logits_l), values, acts, adv, config)
         if bonus is not None:
-            loss, extra = bonus.loss(loss, obs_t, next_t, acts)
+            loss, extra = curious.loss(loss)
             stats.update(extra)
         shared.optimizer.zero_grad()
         for mine, _ in pairs:
@@ -411,7 +416,9 @@ def evaluate(
                         problem.record_view(rec, env, obs)
                     obs, reward, terminated, truncated, info = env.step(action)
                     x_next = problem.inputs(obs)
-                    step_int = 0.0 if bonus is None else float(bonus.rewards(x, x_next, torch.tensor([action], device=dev)).sum())
+                    step_int = 0.0
+                    if bonus is not None:
+                        step_int = float(bonus.segment(torch.cat((x, x_next)), torch.tensor([action], device=dev)).rewards.sum())
                     r_int += step_int
                     steps, ret, done = steps + 1, ret + float(reward), terminated or truncated
                     if rec.active:

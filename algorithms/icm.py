@@ -60,15 +60,44 @@ class ICM(nn.Module):
         self.inverse = nn.Sequential(nn.Linear(2 * features, hidden), nn.ELU(), nn.Linear(hidden, n_actions))
         self.forward_model = nn.Sequential(nn.Linear(features + n_actions, hidden), nn.ELU(), nn.Linear(hidden, features))
 
-    def forward(self, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor):
-        """(phi(s_t+1), phi'(s_t+1), inverse logits) for a batch of transitions."""
-        phi, phi_next = self.encoder(obs), self.encoder(next_obs)
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor):
+        """(phi(s_t+1), phi'(s_t+1), inverse logits) for the n transitions of a segment's n + 1 frames.
+
+        frames: (n + 1, *shape), s_0 .. s_n (the segment's observations, then its last next observation);
+        actions: (n,), a_t taken in s_t. Each frame is encoded once: phi(s_t+1) of one transition is
+        phi(s_t) of the next."""
+        phi_all = self.encoder(frames)
+        phi, phi_next = phi_all[:-1], phi_all[1:]
         logits = self.inverse(torch.cat([phi, phi_next], 1))
         onehot = F.one_hot(actions, self.n_actions).float()
         if self.forward_detach:
             phi, phi_next = phi.detach(), phi_next.detach()
         predicted = self.forward_model(torch.cat([phi, onehot], 1))
         return phi_next, predicted, logits
+
+
+@dataclass
+class Segment:
+    """The ICM's one pass over a segment: its intrinsic rewards and, for the update, its losses."""
+
+    config: ICMConfig
+    phi_next: torch.Tensor  # (n, features)
+    predicted: torch.Tensor  # (n, features): the forward model's phi'(s_t+1)
+    logits: torch.Tensor  # (n, actions): the inverse model's
+    actions: torch.Tensor  # (n,)
+
+    @property
+    def rewards(self) -> torch.Tensor:
+        """(n,): eq. 21, eta / 2 ||phi' - phi(s_t+1)||^2, detached (a reward, not a loss)."""
+        return self.config.eta / 2 * (self.predicted - self.phi_next).detach().pow(2).sum(1)
+
+    def loss(self, policy_loss: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """Eq. 22 / lambda, every term summed over the segment (module docstring); the figures are per sample."""
+        inverse = F.cross_entropy(self.logits, self.actions, reduction="sum")
+        forward = 0.5 * (self.predicted - self.phi_next).pow(2).sum()
+        beta, n = self.config.beta, len(self.actions)
+        total = policy_loss + ((1 - beta) * inverse + beta * forward) / self.config.policy_weight
+        return total, {"loss_inverse": inverse.item() / n, "loss_forward": forward.item() / n}
 
 
 @dataclass
@@ -79,19 +108,10 @@ class Curiosity:
     module: ICM
     extrinsic: bool  # False under reward `none`: curiosity is the whole reward
 
-    def rewards(self, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad():
-            phi_next, predicted, _ = self.module(obs, next_obs, actions)
-            return self.config.eta / 2 * (predicted - phi_next).pow(2).sum(1)
-
-    def loss(self, policy_loss: torch.Tensor, obs: torch.Tensor, next_obs: torch.Tensor, actions: torch.Tensor):
-        """Eq. 22 / lambda, every term summed over the segment (module docstring); the figures are per sample."""
-        phi_next, predicted, logits = self.module(obs, next_obs, actions)
-        inverse = F.cross_entropy(logits, actions, reduction="sum")
-        forward = 0.5 * (predicted - phi_next).pow(2).sum()
-        beta, n = self.config.beta, len(actions)
-        total = policy_loss + ((1 - beta) * inverse + beta * forward) / self.config.policy_weight
-        return total, {"loss_inverse": inverse.item() / n, "loss_forward": forward.item() / n}
+    def segment(self, frames: torch.Tensor, actions: torch.Tensor) -> Segment:
+        """One encoding of frames (n + 1, *shape) for the transitions of actions (n,): rewards, then the loss."""
+        phi_next, predicted, logits = self.module(frames, actions)
+        return Segment(self.config, phi_next, predicted, logits, actions)
 
     def replace_extrinsic(self) -> bool:
         return not self.extrinsic

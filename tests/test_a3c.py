@@ -136,19 +136,43 @@ def test_intrinsic_reward_falls_on_a_transition_it_has_been_trained_on():
     obs, _ = env.reset(seed=0)
     nxt, *_ = env.step(1)
     env.close()
-    s, s2, a = a3c.frames(obs), a3c.frames(nxt), torch.tensor([1])
+    frames, a = torch.cat((a3c.frames(obs), a3c.frames(nxt))), torch.tensor([1])
     torch.manual_seed(0)
     curiosity = icm.make(icm.ICMConfig(), "none")
     opt = torch.optim.Adam(curiosity.module.parameters(), lr=1e-3)
-    first = curiosity.rewards(s, s2, a).item()
+    first = curiosity.segment(frames, a).rewards.item()
     policy_loss = torch.zeros(())
     for _ in range(60):  # the inverse model first grows the features, then the forward model catches up
-        loss, stats = curiosity.loss(policy_loss, s, s2, a)
+        loss, stats = curiosity.segment(frames, a).loss(policy_loss)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert first > 0 and curiosity.rewards(s, s2, a).item() < 0.2 * first
+    assert first > 0 and curiosity.segment(frames, a).rewards.item() < 0.2 * first
     assert stats["loss_inverse"] < math.log(mario.N_ACTIONS)  # it also learned which action it was
+
+
+@pytest.mark.parametrize("detach", [False, True])
+def test_one_encoding_of_a_segment_gives_the_rewards_and_gradients_of_its_transitions_encoded_apart(detach):
+    # The definition (eqs. 19-21) per transition (s_t, a_t, s_t+1), each state encoded on its own.
+    torch.manual_seed(0)
+    curiosity = icm.make(icm.ICMConfig(forward_detach=detach), "dense")
+    module, frames, acts = curiosity.module, torch.rand(6, 4, 84, 84), torch.tensor([0, 3, 1, 6, 2])
+    phi, phi_next = module.encoder(frames[:-1]), module.encoder(frames[1:])
+    logits = module.inverse(torch.cat([phi, phi_next], 1))
+    onehot = torch.nn.functional.one_hot(acts, module.n_actions).float()
+    predicted = module.forward_model(torch.cat([phi.detach() if detach else phi, onehot], 1))
+    target = phi_next.detach() if detach else phi_next
+    rewards = curiosity.config.eta / 2 * (predicted - target).pow(2).sum(1)
+    inverse = torch.nn.functional.cross_entropy(logits, acts, reduction="sum")
+    beta, lam = curiosity.config.beta, curiosity.config.policy_weight
+    ((1 - beta) * inverse + beta * 0.5 * (predicted - target).pow(2).sum()).div(lam).backward()
+    apart = [p.grad.clone() for p in module.parameters()]
+    module.zero_grad()
+    segment = curiosity.segment(frames, acts)
+    segment.loss(torch.zeros(()))[0].backward()
+    assert torch.allclose(segment.rewards, rewards.detach(), rtol=1e-5, atol=1e-9)
+    for once, definition in zip((p.grad for p in module.parameters()), apart, strict=True):
+        assert (once - definition).norm() <= 1e-5 * definition.norm()  # float32 sums in another order
 
 
 def test_curiosity_replaces_the_reward_only_under_none():

@@ -25,8 +25,7 @@ def test_the_forward_loss_alone_trains_the_encoder_unless_detached(env, shape, d
     # beta = 1: the inverse loss has no weight, so any gradient on the encoder comes from L_F (eq. 22).
     torch.manual_seed(0)
     curiosity = icm.make(icm.ICMConfig(beta=1.0, forward_detach=detach), "none", env)
-    obs, nxt = torch.rand(5, *shape), torch.rand(5, *shape)
-    loss, _ = curiosity.loss(torch.zeros(()), obs, nxt, torch.tensor([0, 1, 2, 1, 0]))
+    loss, _ = curiosity.segment(torch.rand(6, *shape), torch.tensor([0, 1, 2, 1, 0])).loss(torch.zeros(()))
     loss.backward()
     grads = [p.grad for p in curiosity.module.encoder.parameters()]
     norm = sum(float(g.norm()) for g in grads if g is not None)
@@ -37,8 +36,7 @@ def test_the_curiosity_losses_weigh_ten_to_one_per_sample_against_the_policy():
     # Eq. 22 / lambda with sums over the segment: per sample, A3C's loss 1 and the ICM's 1 / lambda = 10.
     config = icm.ICMConfig(beta=0.2)
     curiosity = icm.make(config, "sparse", "cartpole")
-    obs, nxt, acts = torch.rand(8, 4), torch.rand(8, 4), torch.tensor([0, 1] * 4)
-    total, stats = curiosity.loss(torch.tensor(3.0), obs, nxt, acts)
+    total, stats = curiosity.segment(torch.rand(9, 4), torch.tensor([0, 1] * 4)).loss(torch.tensor(3.0))
     per_sample = (1 - config.beta) * stats["loss_inverse"] + config.beta * stats["loss_forward"]
     assert total.item() == pytest.approx(3.0 + 8 * per_sample / config.policy_weight, rel=1e-5)
     assert curiosity.clip_apart() and not icm.make(icm.ICMConfig(joint_clip=True), "sparse", "cartpole").clip_apart()
