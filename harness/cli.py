@@ -256,7 +256,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise InputError(f"reproduce --set takes the recording options only ({', '.join(OPTION_KEYS)}), not {next(iter(config))!r}")
     specs = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # validate all before any runs
     store = Store(args.results)
-    tables = store.table_dir(exp.name)
+    tables = store.table_dir(exp.report_name(profile))
     store.check_writable()
     print_budget_notes(specs, store)
     if args.no_run:
@@ -284,7 +284,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         except InputError as exc:  # nothing of the experiment stored yet: the sweep's outcome stands
             print(f"note: no report: {exc}", file=sys.stderr)
         else:
-            show_report(exp.name, verdicts, store, {(s.label, s.reward) for s in specs})
+            show_report(exp.report_name(profile), verdicts, store, {(s.label, s.reward) for s in specs})
     agree = True
     if args.compare_with:
         from harness import compare
@@ -321,9 +321,19 @@ def cmd_report(args: argparse.Namespace) -> int:
     store = Store(args.results)
     experiments = [load_experiment(args.experiment)] if args.experiment else experiments_in(store.root)
     for exp in experiments:
-        verdicts = report.report_experiment(store.root, exp, args.profile)
-        print(f"{exp.name}:")
-        show_report(exp.name, verdicts, store)
+        apart = [p for p, prof in exp.profiles.items() if prof.report]  # profiles reported on their own, where they have runs
+        missing: list[InputError] = []
+        for profile in [args.profile] if args.profile else [None, *apart]:
+            try:
+                verdicts = report.report_experiment(store.root, exp, profile)
+            except InputError as exc:
+                missing.append(exc)
+                continue
+            name = exp.report_name(profile) if profile else exp.name
+            print(f"{name}:")
+            show_report(name, verdicts, store)
+        if len(missing) == (1 if args.profile else 1 + len(apart)):
+            raise missing[0]
     return 0
 
 

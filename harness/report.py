@@ -156,7 +156,8 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
     """The experiment's REPORT.md section: provenance, claims, results over seeds, runs not complete, figures."""
     exp = er.experiment
     agg_cols = [c for c in AGGREGATE_COLUMNS if c not in ("env", "budget_unit")]
-    parts = [f"## {exp.name}\n", f"{exp.description}\n", "### Provenance\n", "\n".join(provenance_lines(er)) + "\n"]
+    name = exp.report_name(er.profile)
+    parts = [f"## {name}\n", f"{exp.description}\n", "### Provenance\n", "\n".join(provenance_lines(er)) + "\n"]
     if verdicts:
         tally = Counter(v.verdict for v in verdicts)
         parts += ["### Claims of the thesis\n", ", ".join(f"{n} {k}" for k, n in tally.items()) + ".\n"]
@@ -194,7 +195,7 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
     )
     parts += ["### Figures\n"] + [f"![{p.stem}]({p.relative_to(root).as_posix()})\n" for p in figures]
     parts.append(
-        f"Tables: `tables/{exp.name}/per_run.csv`, `aggregate.csv` (IQM with its trimmed-t interval), `claims.csv`, "
+        f"Tables: `tables/{name}/per_run.csv`, `aggregate.csv` (IQM with its trimmed-t interval), `claims.csv`, "
         f"`pairs.csv` (every pair of cells: Welch difference, permutation p, probability of improvement, its bootstrap "
         f"interval only from {BOOTSTRAP_MIN_N} runs a side) (and `.md`).\n"
     )
@@ -205,7 +206,8 @@ def report_experiment(root: Path, exp: Experiment, profile: str | None = None, c
     """Write the experiment's tables, figure and REPORT.md section; returns the claims' verdicts."""
     store = Store(root)
     er = experiment_runs(root, exp, profile)
-    tables = store.table_dir(exp.name)
+    name = exp.report_name(er.profile)
+    tables = store.table_dir(name)
     rows, columns = per_run_rows(er)
     atomic_write_text(tables / "per_run.csv", to_csv(rows, columns))
     atomic_write_text(tables / "per_run.md", to_markdown(rows, columns))
@@ -221,7 +223,7 @@ def report_experiment(root: Path, exp: Experiment, profile: str | None = None, c
     atomic_write_text(tables / "claims.md", to_markdown(claim_rows(verdicts), CLAIM_COLUMNS))
     # the thesis's plotted measure of a cell, where a claim judges it on one beside a second (`also`)
     measures = {(v.claim.algorithm, v.claim.reward): v.claim.metric for v in verdicts if v.claim.also}
-    figures = write_figures(er, root / "figures" / exp.name, measures)
+    figures = write_figures(er, root / "figures" / name, measures)
     atomic_write_text(tables / "report.md", section(er, aggregate, verdicts, figures, root))
     write_report_md(root)
     return verdicts

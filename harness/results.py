@@ -173,7 +173,8 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
     runs = stored_runs(root) if runs is None else runs
     reg = registry_mod.load()
     order = sorted(exp.profiles, key=lambda p: PROFILES.index(p) if p in PROFILES else -1, reverse=True)
-    candidates = [profile] if profile else sorted(order, key=lambda p: p != exp.default_profile)
+    own = {p for p in order if exp.profiles[p].report}  # reported apart: chosen only by name
+    candidates = [profile] if profile else sorted((p for p in order if p not in own), key=lambda p: p != exp.default_profile)
     best: tuple[int, str, list[tuple[RunSpec, RunSpec | None]], list[Run]] | None = None
     for name in candidates:
         if name not in exp.profiles:
@@ -192,7 +193,7 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
         where = "no runs" if not runs else f"no runs of experiment {exp.name} (its {len(runs)} runs belong to other experiments or budgets)"
         raise InputError(f"results folder {root} holds {where}")
     by_key = {(r.cell, r.spec["seed"]): r for r in found}
-    n_seeds = max(exp.seeds, 1 + max(r.spec["seed"] for r in found))
+    n_seeds = max(exp.profiles[name].seeds or exp.seeds, 1 + max(r.spec["seed"] for r in found))  # the profile's seeds
     complete: list[Run] = []
     for template, resolved in expected:
         cell = (template.label, template.env, template.reward)

@@ -173,6 +173,9 @@ class Profile:
     # Only these cells of the grid, as "algorithm/env" (every reward of it) or "algorithm/env/reward";
     # empty: the whole grid (a short profile may run a part of it, with the same specs as a full one).
     cells: tuple[str, ...] = ()
+    # Reported on its own under this name (tables/NAME, figures/NAME, a REPORT.md section of its own)
+    # instead of in the experiment's section; empty: the experiment's section (the profile with most runs).
+    report: str = ""
 
     def includes(self, algorithm: str, env: str, reward: str) -> bool:
         return not self.cells or f"{algorithm}/{env}" in self.cells or f"{algorithm}/{env}/{reward}" in self.cells
@@ -211,6 +214,10 @@ class Experiment:
     source: str
     tolerances: Tolerances = field(default_factory=Tolerances)
     claims: str = ""  # judge it on this experiment's claims in baselines/thesis.toml (default: its own name's)
+
+    def report_name(self, profile: str) -> str:
+        """The folder (under tables/ and figures/) and REPORT.md heading of a profile's report."""
+        return self.profiles[profile].report or self.name
 
     @property
     def judged_as(self) -> str:
@@ -362,7 +369,13 @@ def parse_experiment(text: str, source: str) -> Experiment:
             raise InputError(
                 f"profile {pname} of {where} names the cell {stray[0]!r}, which is in no grid (cells are algorithm/env[/reward])"
             )
-        profiles[pname] = Profile(str(description), _run_settings(p, f"profile {pname} of {where}"), per_algo, n_seeds, only)
+        report = p.pop("report", "")
+        if report and (not isinstance(report, str) or not _VARIANT.match(report) or report == data["name"]):
+            raise InputError(
+                f"report of profile {pname} of {where} must be a name of lower-case letters, digits and '-' other than the experiment's"
+            )
+        settings = _run_settings(p, f"profile {pname} of {where}")
+        profiles[pname] = Profile(str(description), settings, per_algo, n_seeds, only, report)
     if not profiles:
         raise InputError(f"{where} defines no profiles")
     default = data.get("default_profile", "quick" if "quick" in profiles else next(iter(profiles)))

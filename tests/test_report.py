@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from scipy import stats as sp
-from synth import SYNTHETIC_FIG11, fetch_rows, fig11_store, write_run
+from synth import SYNTHETIC_FIG11, fetch_rows, fig11_store, mario_rows, write_run
 
 from conftest import cli, tree_digest
 from harness import registry
@@ -310,3 +310,24 @@ def test_an_ablation_report_gives_each_variant_against_the_baseline_largest_firs
     line = next(x for x in text.splitlines() if x.startswith("Against the baseline `bc-e2e:default`"))
     assert line.index("`bc-e2e:phase-input` +0.59 [") < line.index("`bc-e2e:replay` +0.02 [") < line.index("`bc-e2e:normalise` -0.01")
     assert "(p = 0.17, n = 2)" in line  # 2 against 2 seeds: the smallest permutation p is 1/6
+
+
+def test_a_profile_with_a_report_of_its_own_is_reported_beside_the_experiments_section(tmp_path):
+    # fig11's `long` profile reports as fig11-long: its runs never join (or displace) the quick section.
+    root, reg, exp = tmp_path / "res", registry.load(), load_experiment("fig11")
+    assert exp.report_name("long") == "fig11-long" and exp.report_name("quick") == "fig11"
+    for profile, final in (("quick", 0.3), ("long", 0.6)):
+        for template in exp.runs(profile):
+            spec = resolve(template, reg)[0]
+            budget = spec.budget[1]
+            write_run(root, spec, mario_rows([0.1, final], every=budget), {"progress_mean": final, "progress_max": final + 0.1})
+    done = cli("report", "fig11", "--results", str(root))
+    assert done.returncode == 0, done.stderr
+    quick = read(root / "tables" / "fig11" / "per_run.csv")
+    long = read(root / "tables" / "fig11-long" / "per_run.csv")
+    assert len(quick) == 18 and {r["progress_mean"] for r in quick} == {"0.3"}
+    assert len(long) == 6 and {r["progress_mean"] for r in long} == {"0.6"}
+    text = (root / "REPORT.md").read_text()
+    assert "## fig11\n" in text and "## fig11-long\n" in text and "profile `long`" in text
+    assert (root / "figures" / "fig11-long" / "fig11.png").is_file()
+    assert experiment_runs(root, exp).profile == "quick"  # the profile with most runs, of those reported in fig11's section
