@@ -113,7 +113,8 @@ def _stage_boundaries(runs: list[Run], x: str) -> list[tuple[str, float]]:
 def _draw(ax: Any, runs: list[Run], layout: FigureLayout, label: str, colour: str, y: str) -> None:
     grid, mean, low, high = curve(runs, layout.x, y)
     if not len(grid):
-        ax.text(0.5, 0.5, f"{label}: no complete runs", transform=ax.transAxes, ha="center")
+        below = sum(t.get_text().endswith("no complete runs") for t in ax.texts)  # one line each, not on top of another
+        ax.text(0.5, 0.5 - 0.1 * below, f"{label}: no complete runs", transform=ax.transAxes, ha="center")
         return
     n = sum(r.status == "complete" for r in runs)
     ax.plot(grid, mean, color=colour, label=f"{label} (n={n})")
