@@ -174,7 +174,8 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
     reg = registry_mod.load()
     order = sorted(exp.profiles, key=lambda p: PROFILES.index(p) if p in PROFILES else -1, reverse=True)
     own = {p for p in order if exp.profiles[p].report}  # reported apart: chosen only by name
-    candidates = [profile] if profile else sorted((p for p in order if p not in own), key=lambda p: p != exp.default_profile)
+    shared = sorted((p for p in order if p not in own), key=lambda p: p != exp.default_profile) or order  # (all apart: any)
+    candidates = [profile] if profile else shared
     best: tuple[int, str, list[tuple[RunSpec, RunSpec | None]], list[Run]] | None = None
     for name in candidates:
         if name not in exp.profiles:
