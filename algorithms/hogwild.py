@@ -273,24 +273,23 @@ def _train_worker(rank: int, seed: int, problem: Problem[Any], shared: Shared, b
         for mine, theirs in pairs:
             mine.load_state_dict(theirs.state_dict())
         state = (state[0].detach(), state[1].detach())
-        segment, done = [], False  # (input, next input, logits, value, action, reward) per step
+        segment, done = [], False  # (input, logits, value, action, reward) per step
         for _ in range(min(config.n_steps, left)):
             logits, value, state = local(x, state)
             action = int(torch.multinomial(F.softmax(logits, -1), 1).item())
             obs, reward, terminated, truncated, info = env.step(action)
-            x_next = problem.inputs(obs)
-            segment.append((x, x_next, logits, value, action, float(reward)))
-            x = x_next
+            segment.append((x, logits, value, action, float(reward)))
+            x = problem.inputs(obs)
             ep_ret += float(reward)
             if done := bool(terminated or truncated):
                 break
         terminated = bool(terminated)  # a segment that ends by truncation or n_steps bootstraps from V(s_T)
-        seg_obs, seg_next, logits_l, values_l, actions, rewards = zip(*segment, strict=True)
+        seg_obs, logits_l, values_l, actions, rewards = zip(*segment, strict=True)
         steps = len(actions)
         ep_steps += steps
         acts, r = torch.tensor(actions, device=dev), torch.tensor(rewards, device=dev)
-        if bonus is not None:  # s_t+1 of each step is s_t of the next: the segment's frames and its last next one
-            curious = bonus.segment(torch.cat((*seg_obs, seg_next[-1])), acts)
+        if bonus is not None:  # s_t+1 of each step is s_t of the next: the segment's inputs, then x (its last next input)
+            curious = bonus.segment(torch.cat((*seg_obs, x)), acts)
             r_int = curious.rewards
             ep_int += float(r_int.sum())
             r = r_int if bonus.replace_extrinsic() else r + r_int
