@@ -322,8 +322,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     experiments = [load_experiment(args.experiment)] if args.experiment else experiments_in(store.root)
     for exp in experiments:
         apart = [p for p, prof in exp.profiles.items() if prof.report]  # profiles reported on their own, where they have runs
+        shared: list[str | None] = [None] if len(apart) < len(exp.profiles) else []  # the experiment's own section
+        profiles = [args.profile] if args.profile else [*shared, *apart]
         missing: list[InputError] = []
-        for profile in [args.profile] if args.profile else [None, *apart]:
+        for profile in profiles:
             try:
                 verdicts = report.report_experiment(store.root, exp, profile)
             except InputError as exc:
@@ -332,7 +334,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             name = exp.report_name(profile) if profile else exp.name
             print(f"{name}:")
             show_report(name, verdicts, store)
-        if len(missing) == (1 if args.profile else 1 + len(apart)):
+        if len(missing) == len(profiles):
             raise missing[0]
     return 0
 

@@ -331,3 +331,23 @@ def test_a_profile_with_a_report_of_its_own_is_reported_beside_the_experiments_s
     assert "## fig11\n" in text and "## fig11-long\n" in text and "profile `long`" in text
     assert (root / "figures" / "fig11-long" / "fig11.png").is_file()
     assert experiment_runs(root, exp).profile == "quick"  # the profile with most runs, of those reported in fig11's section
+
+
+def test_an_experiment_whose_every_profile_reports_apart_prints_each_section_once(tmp_path):
+    # With no profile left for the experiment's own section, `report` writes and prints each profile's once.
+    toml = tmp_path / "apart.toml"
+    toml.write_text(
+        'name = "apart"\nclaims = "fig11"\ndescription = "fig11 long alone"\nseeds = 1\ndefault_profile = "long"\n'
+        '[[grid]]\nalgorithms = ["a3c"]\nenv = "mario-1-1"\nrewards = ["dense"]\n'
+        '[[grid]]\nalgorithms = ["random"]\nenv = "mario-1-1"\nrewards = ["none"]\n'
+        '[profiles.long]\nreport = "apart-long"\nsteps = 250000\neval_every = 25000\n'
+        "[profiles.long.algorithms]\nrandom = { episodes = 55, eval_every = 5 }\n"
+    )
+    root, reg, exp = tmp_path / "res", registry.load(), load_experiment(str(toml))
+    for template in exp.runs("long"):
+        spec = resolve(template, reg)[0]
+        write_run(root, spec, mario_rows([0.1, 0.3], every=spec.budget[1]), {"progress_mean": 0.3, "progress_max": 0.4})
+    done = cli("report", str(toml), "--results", str(root))
+    assert done.returncode == 0, done.stderr
+    assert [x for x in done.stdout.splitlines() if x in ("apart:", "apart-long:")] == ["apart-long:"]
+    assert (root / "REPORT.md").read_text().count("## apart-long\n") == 1
