@@ -321,7 +321,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     store = Store(args.results)
     experiments = [load_experiment(args.experiment)] if args.experiment else experiments_in(store.root)
     for exp in experiments:
-        apart = [p for p, prof in exp.profiles.items() if prof.report]  # profiles reported on their own, where they have runs
+        apart = exp.reported_apart  # each reported on its own, where it has runs
         shared: list[str | None] = [None] if len(apart) < len(exp.profiles) else []  # the experiment's own section
         profiles = [args.profile] if args.profile else [*shared, *apart]
         missing: list[InputError] = []

@@ -173,7 +173,7 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
     runs = stored_runs(root) if runs is None else runs
     reg = registry_mod.load()
     order = sorted(exp.profiles, key=lambda p: PROFILES.index(p) if p in PROFILES else -1, reverse=True)
-    own = {p for p in order if exp.profiles[p].report}  # reported apart: chosen only by name
+    own = set(exp.reported_apart)  # chosen only by name
     shared = sorted((p for p in order if p not in own), key=lambda p: p != exp.default_profile) or order  # (all apart: any)
     candidates = [profile] if profile else shared
     best: tuple[int, str, list[tuple[RunSpec, RunSpec | None]], list[Run]] | None = None

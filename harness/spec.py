@@ -220,6 +220,11 @@ class Experiment:
         return self.profiles[profile].report or self.name
 
     @property
+    def reported_apart(self) -> list[str]:
+        """The profiles reported under a name of their own (`report = ...`), never in the experiment's section."""
+        return [p for p, prof in self.profiles.items() if prof.report]
+
+    @property
     def judged_as(self) -> str:
         """The experiment name its claims and figure layout are looked up by."""
         return self.claims or self.name
