@@ -52,8 +52,8 @@ def _register() -> None:
 
 
 def make_env(reward: str) -> gym.Env:
-    """The real Gymnasium-Robotics env for a reward setting (50-step episodes), its per-step name
-    lookups done once (`fetch_utils`: same numbers, ~25% less time per step)."""
+    """The real Gymnasium-Robotics env for a reward setting (50-step episodes), its per-step code
+    lean (`fetch_utils`: the same numbers bit for bit; about 0.1 ms a step beside the physics)."""
     _register()
     env = gym.make(ENV_IDS[reward], max_episode_steps=EPISODE_STEPS)
     fetch_utils.install(env)
@@ -65,6 +65,9 @@ def policy_input(obs: dict) -> np.ndarray:
     return np.concatenate([obs["observation"], obs["desired_goal"]]).astype(np.float32)
 
 
+_HOVER_OFFSET = np.array([0.0, 0.0, HOVER])  # the approach target's offset from the block
+
+
 def _block_rel(obs: dict) -> np.ndarray:
     return obs["observation"][6:9]  # block position minus gripper position
 
@@ -73,14 +76,20 @@ def _block_to_goal(obs: dict) -> np.ndarray:
     return obs["desired_goal"] - obs["observation"][3:6]
 
 
+def _norm(v: np.ndarray) -> np.floating:
+    """`np.linalg.norm` of a float vector, by the same `sqrt(v.dot(v))` it computes, without its checks
+    (a quarter of the expert's time per step)."""
+    return np.sqrt(v.dot(v))
+
+
 def phase_done(phase: Phase, obs: dict) -> bool:
     """Whether the phase's exit condition holds in this observation."""
     if phase is Phase.APPROACH:
-        return bool(np.linalg.norm(_block_rel(obs) + [0.0, 0.0, HOVER]) < APPROACH_TOL)
+        return bool(_norm(_block_rel(obs) + _HOVER_OFFSET) < APPROACH_TOL)
     if phase is Phase.MANIPULATE:
-        return bool(np.linalg.norm(_block_rel(obs)) < GRASP_TOL)
+        return bool(_norm(_block_rel(obs)) < GRASP_TOL)
     if phase is Phase.RETRACT:
-        return bool(np.linalg.norm(_block_to_goal(obs)) < PLACE_TOL)
+        return bool(_norm(_block_to_goal(obs)) < PLACE_TOL)
     return False  # HOLD lasts until the episode ends
 
 
@@ -105,7 +114,7 @@ class PhaseTracker:
 def scripted_motion(phase: Phase, obs: dict) -> np.ndarray:
     """The expert's (dx, dy, dz) for a phase, unclipped: GAIN times the phase's position error."""
     if phase is Phase.APPROACH:
-        return GAIN * (_block_rel(obs) + [0.0, 0.0, HOVER])
+        return GAIN * (_block_rel(obs) + _HOVER_OFFSET)
     if phase is Phase.MANIPULATE:
         return GAIN * _block_rel(obs)
     if phase is Phase.RETRACT:
