@@ -241,6 +241,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    runner.warm_pool(args.executor, args.workers)
     reg = registry.load()
     exp = load_experiment(args.experiment)
     profile = args.profile or exp.default_profile

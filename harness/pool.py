@@ -1,8 +1,13 @@
-"""A pool of spawned worker processes that outlives a dead worker and stops when asked.
+"""A pool of worker processes that outlives a dead worker and stops when asked.
 
 Each worker runs one task at a time and serves many (torch and the simulators are imported once
-per worker, not once per run). Unlike `concurrent.futures.ProcessPoolExecutor`, whose whole pool
-breaks when one worker dies and whose workers go on taking queued tasks after a Ctrl-C:
+per worker, not once per run). Workers are forked from multiprocessing's fork server, a clean
+process that has run nothing but imports: `start_server(preload)` starts it early (so its imports
+overlap the caller's own) and has it import the modules every worker needs once, instead of once
+per spawned worker (about 3 s of torch each, on 2 cores a large part of a short sweep).
+
+Unlike `concurrent.futures.ProcessPoolExecutor`, whose whole pool breaks when one worker dies and
+whose workers go on taking queued tasks after a Ctrl-C:
 
 - a worker that dies (killed, out of memory) fails the one task it held; a fresh worker takes its
   place and the other tasks go on;
@@ -20,8 +25,9 @@ import os
 import signal
 import traceback
 from collections import deque
-from collections.abc import Callable, Hashable, Iterator
+from collections.abc import Callable, Hashable, Iterator, Sequence
 from dataclasses import dataclass
+from multiprocessing import forkserver
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
@@ -39,6 +45,13 @@ class Done:
     status: str
     value: Any
     trace: str = ""
+
+
+def start_server(preload: Sequence[str]) -> None:
+    """Start the fork server now, importing `preload` (a module that fails to import is skipped);
+    a pool started without it gets a server that imports nothing, and workers that import for themselves."""
+    mp.set_forkserver_preload(list(preload))
+    forkserver.ensure_running()
 
 
 def _serve(conn: Connection, parent: int) -> None:
@@ -83,8 +96,8 @@ def how_it_ended(exitcode: int | None) -> str:
 
 def imap(fn: Callable[..., Any], tasks: list[tuple[Hashable, tuple[Any, ...]]], workers: int) -> Iterator[Done]:
     """Run `fn(*args)` for every (key, args) on up to `workers` processes; yields each task's
-    `Done` as it finishes, in the order they finish. `fn` and the args must pickle (spawn)."""
-    ctx = mp.get_context("spawn")
+    `Done` as it finishes, in the order they finish. `fn` and the args must pickle."""
+    ctx = mp.get_context("forkserver")
     queue = deque(tasks)
     pool: list[_Worker] = []
 

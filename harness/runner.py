@@ -2,9 +2,10 @@
 
 Finished runs (a summary.json whose files check out) are skipped; damaged ones are redone; an
 unfinished run of a resumable algorithm continues from its last checkpoint; a run that raises is
-marked failed and the sweep goes on. Local workers are spawned, not forked, so torch and MuJoCo
-start clean in each. With Ray each run is a task declaring its CPU (and GPU), and the task itself
-writes its run folder, so DIR must be a path every Ray node sees (one machine, or a shared file system).
+marked failed and the sweep goes on. Local workers are forked from a fork server that has only
+imported torch, MuJoCo and the harness, so each starts clean, without importing them again.
+With Ray each run is a task declaring its CPU (and GPU), and the task itself writes its run folder,
+so DIR must be a path every Ray node sees (one machine, or a shared file system).
 """
 
 from __future__ import annotations
@@ -178,6 +179,14 @@ def _provide(spec: RunSpec, root: str, device: str, record: RecordOptions) -> Ou
 
 
 Task = Callable[[RunSpec, str, str, RecordOptions], Outcome]
+WORKER_IMPORTS = ("torch", "mujoco", "harness.runner")  # what a pool worker imports before its first run
+
+
+def warm_pool(executor: str, workers: int) -> None:
+    """For a sweep over local workers: start the pool's fork server now, so that its imports
+    (WORKER_IMPORTS, once for every worker) run while this process loads the plugins."""
+    if executor == "local" and workers > 1:
+        pool.start_server(WORKER_IMPORTS)
 
 
 def _local(

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from test_faults import finished, popen
 
-from conftest import children, cli, without_clock
+from conftest import cli, pool_workers, running, without_clock
 
 # 8 runs of about 4 s each (the test plugin `counter` sleeps; no simulator), two at a time.
 SWEEP = """name = "stop-sweep"
@@ -73,6 +73,8 @@ def test_a_stopped_sweep_ends_in_seconds_starts_nothing_new_and_a_rerun_complete
     # in between, so that every run started before the snapshot and none is due to start.
     time.sleep(1.0)
     before = started(res)
+    workers = pool_workers(proc.pid)
+    assert len(workers) == 2
     t0 = time.monotonic()
     if how == "sigint-group":
         os.killpg(proc.pid, signal.SIGINT)
@@ -84,7 +86,7 @@ def test_a_stopped_sweep_ends_in_seconds_starts_nothing_new_and_a_rerun_complete
     assert took < 10, f"the sweep took {took:.1f} s to stop"
     time.sleep(1.0)
     assert started(res) <= before | set(), "a run started after the signal"
-    assert children(proc.pid) == []
+    assert not [w for w in workers if running(w)], "a worker outlived the sweep"
     again = cli("reproduce", str(exp), "--workers", "2", "--results", str(res), "--no-report", plugins=True)
     assert again.returncode == 0, again.stderr
     assert summaries(res) == expected
@@ -96,8 +98,7 @@ def test_a_killed_worker_fails_its_own_run_only_and_the_sweep_goes_on(reference,
     res = tmp_path / "results"
     proc = popen("reproduce", str(exp), "--workers", "2", "--results", str(res), "--no-report")
     wait_for(lambda: len(started(res)) >= 2, proc)
-    workers = [p for p in children(proc.pid) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]  # not the resource tracker
-    victim = workers[0]
+    victim = pool_workers(proc.pid)[0]
     os.kill(victim, signal.SIGKILL)
     assert proc.wait(timeout=120) == 1  # one run failed, the sweep ran the rest
     failures = [json.loads(p.read_text()) for p in (res / "runs").glob("*/failed.json")]
