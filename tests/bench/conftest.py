@@ -1,15 +1,24 @@
 """Speed ratios: each benchmark records its rate; the session ends with one table of ratios.
 
 Speeds are judged as ratios to the raw simulator measured in the same run, never as absolute times.
+The machines this runs on change speed in phases (a raw-physics round took 0.42 s, then 0.74 s, in
+one run on the AMD EPYC, 2026-12-18), so a benchmark may pair each of its rounds with a raw pass run
+just before it (`BaseBeforeEachRound`, pytest-benchmark's untimed `setup`); its ratio is then the
+median of the per-round ratios, and both sides of each see the same phase.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import statistics
 import time
+from collections.abc import Callable
+
+import pytest
 
 RATES: dict[str, float] = {}  # benchmark name -> units (env steps, or runs for sweeps) per second, median round
+PAIRED: dict[tuple[str, str], tuple[float, float]] = {}  # (benchmark, its base) -> (median per-round ratio, median base rate)
 
 # (what, numerator, denominator, goal): a ratio of two rates measured in this session, and the goal
 # the speed issue set for it ("" where none was set).
@@ -30,12 +39,90 @@ RATIOS = [
 ]
 
 
-def record(benchmark, name: str, units_per_round: int) -> None:
+TRACE_EPISODES = 10
+RAW_STEPS = TRACE_EPISODES * 50  # env steps in one raw-physics pass over the trace (50-step episodes)
+
+
+@pytest.fixture(scope="session")
+def fetch_env():
+    from harness.envs import fetch
+
+    e = fetch.make_env("sparse")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="session")
+def trace(fetch_env):
+    """Per episode of the expert: its seed, the physics state before each step and the action taken."""
+    import mujoco
+    import numpy as np
+
+    from harness.envs import fetch
+    from harness.plugin import eval_seed
+
+    model, data = fetch_env.unwrapped.model, fetch_env.unwrapped.data
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    episodes = []
+    for i in range(TRACE_EPISODES):
+        obs, _ = fetch_env.reset(seed=eval_seed(0, i))
+        controller = fetch.expert()
+        controller.reset(obs)
+        states, actions = [], []
+        for _ in range(fetch.EPISODE_STEPS):
+            state = np.empty(mujoco.mj_stateSize(model, spec))
+            mujoco.mj_getState(model, data, state, spec)
+            action = controller.act(obs)
+            obs, *_ = fetch_env.step(action)
+            states.append(state)
+            actions.append(action)
+        episodes.append((eval_seed(0, i), states, actions))
+    assert sum(len(s) for _, s, _ in episodes) == RAW_STEPS
+    return episodes
+
+
+@pytest.fixture(scope="session")
+def raw_physics(fetch_env, trace) -> Callable[[], None]:
+    """One raw pass: every traced state set, then `mj_step(model, data, nstep=20)` (one env step) alone."""
+    import mujoco
+
+    model, data = fetch_env.unwrapped.model, fetch_env.unwrapped.data
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def physics() -> None:
+        for _, states, _ in trace:
+            for state in states:
+                mujoco.mj_setState(model, data, state, spec)
+                mujoco.mj_step(model, data, nstep=20)  # one env step: 20 substeps of 2 ms
+
+    return physics
+
+
+class BaseBeforeEachRound:
+    """A pytest-benchmark `setup` (untimed): runs `base`, `units` of work, and keeps its time;
+    `name` is the benchmark of the same work on its own (the ratio's denominator in RATIOS)."""
+
+    def __init__(self, base: Callable[[], None], units: int, name: str = "fetch_raw_physics") -> None:
+        self.base, self.units, self.name, self.times = base, units, name, []
+
+    def __call__(self) -> None:
+        start = time.perf_counter()
+        self.base()
+        self.times.append(time.perf_counter() - start)
+
+
+def record(benchmark, name: str, units_per_round: int, paired: BaseBeforeEachRound | None = None) -> None:
     stats = getattr(benchmark, "stats", None)
     if stats is None:  # --benchmark-disable: the function ran once, untimed
         return
     RATES[name] = units_per_round / stats.stats.median
     benchmark.extra_info["rate_per_s"] = RATES[name]
+    if paired is not None:  # setup also ran before each warm-up round: the last len(rounds) are the timed rounds'
+        rounds = stats.stats.data
+        base_rates = [paired.units / t for t in paired.times[-len(rounds) :]]
+        ratios = [units_per_round / t / b for t, b in zip(rounds, base_rates, strict=True)]
+        PAIRED[name, paired.name] = (statistics.median(ratios), statistics.median(base_rates))
+        benchmark.extra_info["paired_ratios"] = ratios
 
 
 def _goal_met(ratio: float, goal: str) -> str:
@@ -45,8 +132,15 @@ def _goal_met(ratio: float, goal: str) -> str:
     return "yes" if (ratio >= float(value) if op == ">=" else ratio <= float(value)) else "no"
 
 
+def _row(what: str, a: str, b: str, goal: str) -> tuple[str, float, float, float, str]:
+    if (a, b) in PAIRED:  # each round against the base pass just before it
+        ratio, base = PAIRED[a, b]
+        return what, RATES[a], base, ratio, goal
+    return what, RATES[a], RATES[b], RATES[a] / RATES[b], goal
+
+
 def pytest_terminal_summary(terminalreporter) -> None:
-    rows = [(what, RATES[a], RATES[b], RATES[a] / RATES[b], goal) for what, a, b, goal in RATIOS if a in RATES and b in RATES]
+    rows = [_row(*r) for r in RATIOS if r[1] in RATES and (r[2] in RATES or (r[1], r[2]) in PAIRED)]
     if not rows:
         return
     tr = terminalreporter
@@ -79,7 +173,9 @@ def _write_bench_md(path: str, rows: list[tuple[str, float, float, float, str]])
         f"torch {prov['packages'].get('torch')}, mujoco {prov['packages'].get('mujoco')}; commit {str(prov['git_commit'])[:12]}"
         f"{' (dirty)' if prov['git_dirty'] else ''}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "Each ratio divides two rates measured in the same pytest-benchmark session (median round).",
+        "Each ratio divides two rates measured in the same pytest-benchmark session: the Fetch env, rollout and BC rows",
+        "are the median over rounds of each round against a raw-physics pass run just before it (its base rate the",
+        "median of those passes); the others divide two benchmarks' median rounds.",
         "",
         "| what | rate/s | base rate/s | ratio | goal | met |",
         "| --- | ---: | ---: | ---: | --- | --- |",

@@ -1,8 +1,8 @@
 """Sweep throughput through the CLI: 1 and 2 local workers, and Ray (on loopback) with 1 and 2.
 
-Runs of 100 expert episodes (about 7 s each here): long enough that the fixed cost of a sweep
-(spawning the pool's workers, each importing torch and MuJoCo: about 4 s) weighs as it does in a
-real sweep, whose runs last minutes. The report `reproduce` ends with is skipped (--no-report).
+Runs of 100 expert episodes (about 6 s each here), so that the fixed cost of a sweep (the CLI
+loading the plugins while the pool's fork server imports torch and MuJoCo: about 4 s) weighs
+far more than in a real sweep, whose runs last minutes. The report `reproduce` ends with is skipped (--no-report).
 """
 
 import itertools
@@ -11,7 +11,7 @@ import pytest
 
 from conftest import cli, private_net_available
 
-from .conftest import record
+from .conftest import BaseBeforeEachRound, record
 
 pytestmark = pytest.mark.bench
 RUNS = 6
@@ -36,7 +36,7 @@ def test_sweep_throughput(benchmark, tmp_path, executor, workers):
     exp.write_text(SWEEP)
     fresh = (str(tmp_path / f"store{i}") for i in itertools.count())
 
-    def sweep():
+    def sweep(executor: str = executor, workers: int = workers) -> None:
         out = cli(
             "reproduce",
             str(exp),
@@ -51,5 +51,7 @@ def test_sweep_throughput(benchmark, tmp_path, executor, workers):
         )
         assert out.returncode == 0, out.stderr
 
-    benchmark.pedantic(sweep, rounds=2, warmup_rounds=0)
-    record(benchmark, f"sweep_{executor}_{workers}", RUNS)
+    # 2 local workers against 1: each round after a 1-worker sweep of its own (conftest's BaseBeforeEachRound)
+    paired = BaseBeforeEachRound(lambda: sweep("local", 1), RUNS, "sweep_local_1") if (executor, workers) == ("local", 2) else None
+    benchmark.pedantic(sweep, rounds=2, warmup_rounds=0, setup=paired)
+    record(benchmark, f"sweep_{executor}_{workers}", RUNS, paired)
