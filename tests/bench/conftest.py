@@ -173,9 +173,10 @@ def _write_bench_md(path: str, rows: list[tuple[str, float, float, float, str]])
         f"torch {prov['packages'].get('torch')}, mujoco {prov['packages'].get('mujoco')}; commit {str(prov['git_commit'])[:12]}"
         f"{' (dirty)' if prov['git_dirty'] else ''}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "Each ratio divides two rates measured in the same pytest-benchmark session: the Fetch env, rollout and BC rows",
-        "are the median over rounds of each round against a raw-physics pass run just before it (its base rate the",
-        "median of those passes); the others divide two benchmarks' median rounds.",
+        "Each ratio divides two rates measured in the same pytest-benchmark session. The Fetch env, rollout and BC rows",
+        "(against a raw-physics pass) and the 2-local-worker sweep (against a 1-worker sweep) are the median over rounds",
+        "of each round against its base run just before it, the base rate the median of those; the others divide two",
+        "benchmarks' median rounds.",
         "",
         "| what | rate/s | base rate/s | ratio | goal | met |",
         "| --- | ---: | ---: | ---: | --- | --- |",
