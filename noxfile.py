@@ -1,4 +1,4 @@
-"""Sessions for CI and users: tests, slow, lint, smoke, regress, golden, bench, report, reproduce-<experiment>.
+"""Sessions for CI and users: tests, slow, lint, smoke, regress, golden, bench, bench-fig12, report, reproduce-<experiment>.
 
 Every session installs from constraints.txt, the exact versions tested (torch 2.13.0 CPU build).
 """
@@ -74,6 +74,23 @@ def bench(session: nox.Session) -> None:
     session.run(
         "pytest", "-m", "bench", "tests/bench", "--benchmark-enable", "--benchmark-json", ".bench/benchmarks.json",
         env={"RRLBENCH_RATIOS_JSON": ".bench/ratios.json", "RRLBENCH_BENCH_MD": "results/BENCH.md"},
+    )  # fmt: skip
+
+
+@nox.session(name="bench-fig12", python=PYTHON)
+def bench_fig12(session: nox.Session) -> None:
+    """The fig12 sweep's wall time against its physics limit, its own section of results/BENCH.md: `-- [PROFILE]
+    [ALGORITHM,...]` (default: the thesis profile, every algorithm; hours on 2 cores, so not part of `bench`)."""
+    install(session)
+    os.makedirs(".bench", exist_ok=True)
+    profile, algorithms = (list(session.posargs) + ["thesis", ""][len(session.posargs) :])[:2]
+    session.run(
+        "pytest", "-m", "bench", "tests/bench/test_fig12_sweep.py", "-s", "--benchmark-enable",
+        "--benchmark-json", ".bench/fig12.json",
+        env={
+            "RRLBENCH_BENCH_FIG12": profile, "RRLBENCH_BENCH_FIG12_ALGORITHMS": algorithms,
+            "RRLBENCH_RATIOS_JSON": ".bench/fig12-ratios.json", "RRLBENCH_BENCH_MD": "results/BENCH.md",
+        },
     )  # fmt: skip
 
 

@@ -14,8 +14,11 @@ import os
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
+
+from .bench_md import bench_md, goal_met, machine_line
 
 RATES: dict[str, float] = {}  # benchmark name -> units (env steps, or runs for sweeps) per second, median round
 PAIRED: dict[tuple[str, str], tuple[float, float]] = {}  # (benchmark, its base) -> (median per-round ratio, median base rate)
@@ -125,13 +128,6 @@ def record(benchmark, name: str, units_per_round: int, paired: BaseBeforeEachRou
         benchmark.extra_info["paired_ratios"] = ratios
 
 
-def _goal_met(ratio: float, goal: str) -> str:
-    if not goal:
-        return ""
-    op, value = goal.split()
-    return "yes" if (ratio >= float(value) if op == ">=" else ratio <= float(value)) else "no"
-
-
 def _row(what: str, a: str, b: str, goal: str) -> tuple[str, float, float, float, str]:
     if (a, b) in PAIRED:  # each round against the base pass just before it
         ratio, base = PAIRED[a, b]
@@ -139,55 +135,35 @@ def _row(what: str, a: str, b: str, goal: str) -> tuple[str, float, float, float
     return what, RATES[a], RATES[b], RATES[a] / RATES[b], goal
 
 
+# Rows with a section of their own in BENCH.md, measured by an opt-in session at another time than the table
+# (`nox -s bench-fig12`: hours), and the lines that section says beside its table.
+SWEEP_RATIOS: list[tuple[str, str, str, str]] = []
+SWEEP_LINES: list[str] = []
+
+
+def _rows(ratios: list[tuple[str, str, str, str]]) -> list[tuple[str, float, float, float, str]]:
+    return [_row(*r) for r in ratios if r[1] in RATES and (r[2] in RATES or (r[1], r[2]) in PAIRED)]
+
+
 def pytest_terminal_summary(terminalreporter) -> None:
-    rows = [_row(*r) for r in RATIOS if r[1] in RATES and (r[2] in RATES or (r[1], r[2]) in PAIRED)]
-    if not rows:
+    rows, sweep_rows = _rows(RATIOS), _rows(SWEEP_RATIOS)
+    if not rows and not sweep_rows:
         return
     tr = terminalreporter
     tr.section("rrlbench speed ratios (same run)")
     tr.write_line(f"{'what':<70} {'rate/s':>9} {'base/s':>9} {'ratio':>6} {'goal':>7} {'met':>4}")
-    for what, num, den, ratio, goal in rows:
-        tr.write_line(f"{what:<70} {num:>9.3g} {den:>9.3g} {ratio:>6.2f} {goal:>7} {_goal_met(ratio, goal):>4}")
+    for what, num, den, ratio, goal in rows + sweep_rows:
+        tr.write_line(f"{what:<70} {num:>9.3g} {den:>9.3g} {ratio:>6.2f} {goal:>7} {goal_met(ratio, goal):>4}")
     if "logger_share_pct" in RATES:
         tr.write_line(f"time inside the recording logger: {RATES['logger_share_pct']:.2f}% of the recorded BC run's wall time")
+    for line in SWEEP_LINES:
+        tr.write_line(line)
     if path := os.environ.get("RRLBENCH_RATIOS_JSON"):
-        records = [{"what": w, "rate": n, "base_rate": d, "ratio": r, "goal": g, "met": _goal_met(r, g)} for w, n, d, r, g in rows]
+        records = [
+            {"what": w, "rate": n, "base_rate": d, "ratio": r, "goal": g, "met": goal_met(r, g)} for w, n, d, r, g in rows + sweep_rows
+        ]
         with open(path, "w") as f:
             json.dump(records, f, indent=2)
     if path := os.environ.get("RRLBENCH_BENCH_MD"):
-        _write_bench_md(path, rows)
-
-
-PROFILES = "## Where the time goes"
-
-
-def _write_bench_md(path: str, rows: list[tuple[str, float, float, float, str]]) -> None:
-    """results/BENCH.md: the latest table, with the machine it came from."""
-    from harness.provenance import provenance
-
-    prov = provenance()
-    lines = [
-        "# Speed ratios (`nox -s bench`)",
-        "",
-        f"Machine: {prov['cpu']}, {prov['cpu_count']} cores, {prov['platform']}; Python {prov['python']}, "
-        f"torch {prov['packages'].get('torch')}, mujoco {prov['packages'].get('mujoco')}; commit {str(prov['git_commit'])[:12]}"
-        f"{' (dirty)' if prov['git_dirty'] else ''}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-        "",
-        "Each ratio divides two rates measured in the same pytest-benchmark session. The Fetch env, rollout and BC rows",
-        "(against a raw-physics pass) and the 2-local-worker sweep (against a 1-worker sweep) are the median over rounds",
-        "of each round against its base run just before it, the base rate the median of those; the others divide two",
-        "benchmarks' median rounds.",
-        "",
-        "| what | rate/s | base rate/s | ratio | goal | met |",
-        "| --- | ---: | ---: | ---: | --- | --- |",
-        *(f"| {w} | {n:.4g} | {d:.4g} | {r:.2f} | {g} | {_goal_met(r, g)} |" for w, n, d, r, g in rows),
-        "",
-    ]
-    kept = ""  # the hand-written profiles after the table: what the numbers mean stays with them
-    if os.path.exists(path):
-        with open(path) as f:
-            old = f.read()
-        if PROFILES in old:
-            kept = old[old.index(PROFILES) :]
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + ("\n" + kept if kept else ""))
+        old = Path(path).read_text() if os.path.exists(path) else ""
+        Path(path).write_text(bench_md(old, rows, sweep_rows, SWEEP_LINES, machine_line()))

@@ -1,0 +1,106 @@
+"""The fig12 sweep's wall time against its physics limit: `rrlbench reproduce fig12 --profile P --workers 2` into a
+fresh store, as a user runs it (the CLI's start and the pool's included), against the time 2 cores would take to step
+the sweep's env steps, training and evaluation (tests/bench/sweep_steps.py, read from the store), at the raw physics
+rate (conftest's raw pass: `mj_step(model, data, nstep=20)` per env step, 7 passes just before the sweep and 7 just
+after it, their median).
+
+The row is a rate like the others: env steps/s of the sweep over 2 x the raw rate, so a wall time of at most 1.5x
+the limit is a ratio of at least 1 / 1.5 = 0.67.
+
+Opt-in, as the thesis profile takes hours here (the BC cells ~4 h on 2 cores, DDPG+HER ~3 h a seed more):
+`nox -s bench-fig12 -- [PROFILE] [ALGORITHM,...]` sets RRLBENCH_BENCH_FIG12 (the profile) and
+RRLBENCH_BENCH_FIG12_ALGORITHMS (a subset of fig12's algorithms; all of them when empty).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from harness.spec import load_experiment
+
+from .conftest import RATES, RAW_STEPS, SWEEP_LINES, SWEEP_RATIOS
+from .sweep_steps import env_steps_played, per_algorithm
+
+pytestmark = pytest.mark.bench
+PROFILE = os.environ.get("RRLBENCH_BENCH_FIG12", "")
+ALGORITHMS = [a for a in os.environ.get("RRLBENCH_BENCH_FIG12_ALGORITHMS", "").split(",") if a]
+WORKERS = 2
+RAW_PASSES = 7
+FIG12 = Path(__file__).parents[2] / "harness" / "experiments" / "fig12.toml"
+
+
+def sweep_label(profile: str, algorithms: list[str]) -> str:
+    which = ", ".join(algorithms) if algorithms else "every algorithm"
+    return f"fig12 {profile} sweep ({which}), {WORKERS} local workers: env steps/s / ({WORKERS} x raw) (1/x = wall / limit)"
+
+
+if PROFILE:
+    SWEEP_RATIOS.append((sweep_label(PROFILE, ALGORITHMS), "fig12_sweep", "fig12_limit", ">= 0.67"))
+
+
+def experiment_file(tmp_path: Path, algorithms: list[str]) -> Path:
+    """fig12.toml as it is, or with its grid cut to `algorithms` (under a name of its own: the CLI refuses a
+    built-in's name); the run ids, and so the runs, are the same."""
+    text = FIG12.read_text()
+    if algorithms:
+        every = {s.algorithm for s in load_experiment("fig12").runs("smoke", 1)}
+        assert set(algorithms) <= every, f"fig12 has no algorithm {sorted(set(algorithms) - every)}"
+        text, grids = re.subn(r"(?m)^algorithms = \[.*\]$", f"algorithms = {algorithms!r}".replace("'", '"'), text)
+        assert grids == 1, "fig12.toml's grid is no longer one line: cut it another way"
+        for other in every - set(algorithms):  # and the profiles' settings of the others (the loader refuses them)
+            text = re.sub(rf"(?m)^{re.escape(other)} = \{{.*\}}\n", "", text)
+        text, names = re.subn(r'(?m)^name = "fig12"$', 'name = "bench-fig12"', text)
+        assert names == 1
+    path = tmp_path / "fig12.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.skipif(not PROFILE, reason="opt-in (hours at the thesis profile): nox -s bench-fig12 -- [PROFILE] [ALGORITHMS]")
+def test_fig12_sweep_against_its_physics_limit(benchmark, tmp_path, raw_physics):
+    def raw_rate() -> list[float]:
+        rates = []
+        for _ in range(RAW_PASSES):
+            start = time.perf_counter()
+            raw_physics()
+            rates.append(RAW_STEPS / (time.perf_counter() - start))
+        return rates
+
+    store = tmp_path / "store"
+    command = [sys.executable, "-m", "harness.cli", "reproduce", str(experiment_file(tmp_path, ALGORITHMS)), "--profile", PROFILE]
+    command += ["--workers", str(WORKERS), "--results", str(store), "--no-report"]
+
+    def sweep() -> None:
+        out = subprocess.run(command, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+
+    before = raw_rate()
+    benchmark.pedantic(sweep, rounds=1, iterations=1)
+    after = raw_rate()
+    steps = env_steps_played(store)
+    stats = getattr(benchmark, "stats", None)
+    if stats is None:  # --benchmark-disable
+        return
+    wall = stats.stats.median
+    raw = statistics.median(before + after)
+    RATES["fig12_sweep"], RATES["fig12_limit"] = steps / wall, WORKERS * raw
+    limit = steps / (WORKERS * raw)
+    benchmark.extra_info.update(
+        env_steps=steps, wall_s=wall, limit_s=limit, wall_over_limit=wall / limit, raw_before=before, raw_after=after
+    )
+    SWEEP_LINES.append(
+        f"{len(list((store / 'runs').iterdir()))} runs, {steps:,} env steps (training and evaluation) in {wall:,.0f} s of wall time; "
+        f"the physics limit {limit:,.0f} s ({WORKERS} x {raw:,.0f} raw env steps/s, the median of {RAW_PASSES} raw passes before the "
+        f"sweep, {statistics.median(before):,.0f}/s, and {RAW_PASSES} after, {statistics.median(after):,.0f}/s): "
+        f"wall / limit = {wall / limit:.2f} (goal <= 1.5). Per algorithm, its runs' own wall time (summed) against raw physics:"
+    )
+    for algorithm, (n, played, run_wall) in per_algorithm(store).items():
+        SWEEP_LINES.append(f"- {algorithm}: {n} runs, {played:,} env steps in {run_wall:,.0f} s, {played / run_wall / raw:.2f} of raw")
