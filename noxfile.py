@@ -80,15 +80,15 @@ def bench(session: nox.Session) -> None:
 @nox.session(name="bench-fig12", python=PYTHON)
 def bench_fig12(session: nox.Session) -> None:
     """The fig12 sweep's wall time against its physics limit, its own section of results/BENCH.md: `-- [PROFILE]
-    [ALGORITHM,...]` (default: the thesis profile, every algorithm; hours on 2 cores, so not part of `bench`)."""
+    [ALGORITHM,...] [SEEDS]` (default: the thesis profile, every algorithm, its seeds; hours on 2 cores, so not in `bench`)."""
     install(session)
     os.makedirs(".bench", exist_ok=True)
-    profile, algorithms = (list(session.posargs) + ["thesis", ""][len(session.posargs) :])[:2]
+    profile, algorithms, seeds = (list(session.posargs) + ["thesis", "", ""][len(session.posargs) :])[:3]
     session.run(
         "pytest", "-m", "bench", "tests/bench/test_fig12_sweep.py", "-s", "--benchmark-enable",
         "--benchmark-json", ".bench/fig12.json",
         env={
-            "RRLBENCH_BENCH_FIG12": profile, "RRLBENCH_BENCH_FIG12_ALGORITHMS": algorithms,
+            "RRLBENCH_BENCH_FIG12": profile, "RRLBENCH_BENCH_FIG12_ALGORITHMS": algorithms, "RRLBENCH_BENCH_FIG12_SEEDS": seeds,
             "RRLBENCH_RATIOS_JSON": ".bench/fig12-ratios.json", "RRLBENCH_BENCH_MD": "results/BENCH.md",
         },
     )  # fmt: skip

@@ -8,8 +8,9 @@ The row is a rate like the others: env steps/s of the sweep over 2 x the raw rat
 the limit is a ratio of at least 1 / 1.5 = 0.67.
 
 Opt-in, as the thesis profile takes hours here (the BC cells ~4 h on 2 cores, DDPG+HER ~3 h a seed more):
-`nox -s bench-fig12 -- [PROFILE] [ALGORITHM,...]` sets RRLBENCH_BENCH_FIG12 (the profile) and
-RRLBENCH_BENCH_FIG12_ALGORITHMS (a subset of fig12's algorithms; all of them when empty).
+`nox -s bench-fig12 -- [PROFILE] [ALGORITHM,...] [SEEDS]` sets RRLBENCH_BENCH_FIG12 (the profile),
+RRLBENCH_BENCH_FIG12_ALGORITHMS (a subset of fig12's algorithms; all of them when empty) and
+RRLBENCH_BENCH_FIG12_SEEDS (`--seeds`; the profile's when empty).
 """
 
 from __future__ import annotations
@@ -32,18 +33,20 @@ from .sweep_steps import env_steps_played, per_algorithm
 pytestmark = pytest.mark.bench
 PROFILE = os.environ.get("RRLBENCH_BENCH_FIG12", "")
 ALGORITHMS = [a for a in os.environ.get("RRLBENCH_BENCH_FIG12_ALGORITHMS", "").split(",") if a]
+SEEDS = os.environ.get("RRLBENCH_BENCH_FIG12_SEEDS", "")  # the profile's own when empty
 WORKERS = 2
 RAW_PASSES = 7
 FIG12 = Path(__file__).parents[2] / "harness" / "experiments" / "fig12.toml"
 
 
-def sweep_label(profile: str, algorithms: list[str]) -> str:
+def sweep_label(profile: str, algorithms: list[str], seeds: str) -> str:
     which = ", ".join(algorithms) if algorithms else "every algorithm"
-    return f"fig12 {profile} sweep ({which}), {WORKERS} local workers: env steps/s / ({WORKERS} x raw) (1/x = wall / limit)"
+    seeds = f"{seeds} seed(s)" if seeds else "its seeds"
+    return f"fig12 {profile} sweep ({which}; {seeds}), {WORKERS} local workers: env steps/s / ({WORKERS} x raw) (1/x = wall / limit)"
 
 
 if PROFILE:
-    SWEEP_RATIOS.append((sweep_label(PROFILE, ALGORITHMS), "fig12_sweep", "fig12_limit", ">= 0.67"))
+    SWEEP_RATIOS.append((sweep_label(PROFILE, ALGORITHMS, SEEDS), "fig12_sweep", "fig12_limit", ">= 0.67"))
 
 
 def experiment_file(tmp_path: Path, algorithms: list[str]) -> Path:
@@ -76,7 +79,7 @@ def test_fig12_sweep_against_its_physics_limit(benchmark, tmp_path, raw_physics)
 
     store = tmp_path / "store"
     command = [sys.executable, "-m", "harness.cli", "reproduce", str(experiment_file(tmp_path, ALGORITHMS)), "--profile", PROFILE]
-    command += ["--workers", str(WORKERS), "--results", str(store), "--no-report"]
+    command += ["--workers", str(WORKERS), "--results", str(store), "--no-report", *(["--seeds", SEEDS] if SEEDS else [])]
 
     def sweep() -> None:
         out = subprocess.run(command, capture_output=True, text=True)
