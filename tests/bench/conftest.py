@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from .bench_md import bench_md, goal_met, machine_line
+from .bench_md import Row, bench_md, goal_met, machine_line
 
 RATES: dict[str, float] = {}  # benchmark name -> units (env steps, or runs for sweeps) per second, median round
 PAIRED: dict[tuple[str, str], tuple[float, float]] = {}  # (benchmark, its base) -> (median per-round ratio, median base rate)
@@ -128,7 +128,7 @@ def record(benchmark, name: str, units_per_round: int, paired: BaseBeforeEachRou
         benchmark.extra_info["paired_ratios"] = ratios
 
 
-def _row(what: str, a: str, b: str, goal: str) -> tuple[str, float, float, float, str]:
+def _row(what: str, a: str, b: str, goal: str) -> Row:
     if (a, b) in PAIRED:  # each round against the base pass just before it
         ratio, base = PAIRED[a, b]
         return what, RATES[a], base, ratio, goal
@@ -141,7 +141,7 @@ SWEEP_RATIOS: list[tuple[str, str, str, str]] = []
 SWEEP_LINES: list[str] = []
 
 
-def _rows(ratios: list[tuple[str, str, str, str]]) -> list[tuple[str, float, float, float, str]]:
+def _rows(ratios: list[tuple[str, str, str, str]]) -> list[Row]:
     return [_row(*r) for r in ratios if r[1] in RATES and (r[2] in RATES or (r[1], r[2]) in PAIRED)]
 
 

@@ -24,11 +24,6 @@ def run_env_steps(run: Run) -> int:
     return fetch.EPISODE_STEPS * (int(run.summary["episodes"]) + len(run.metrics()) * int(run.spec["eval_episodes"]))
 
 
-def env_steps_played(root: Path) -> int:
-    """The store's runs' env steps, training and evaluation; every run must be a complete Fetch run."""
-    return sum(run_env_steps(run) for run in stored_runs(root))
-
-
 def per_algorithm(root: Path) -> dict[str, tuple[int, int, float]]:
     """{algorithm: (runs, their env steps, their summed wall_s)}: where a sweep's time went."""
     out: dict[str, tuple[int, int, float]] = {}
@@ -36,3 +31,8 @@ def per_algorithm(root: Path) -> dict[str, tuple[int, int, float]]:
         n, steps, wall = out.get(run.spec["algorithm"], (0, 0, 0.0))
         out[run.spec["algorithm"]] = (n + 1, steps + run_env_steps(run), wall + float(run.summary["wall_s"]))
     return out
+
+
+def env_steps_played(root: Path) -> int:
+    """The store's runs' env steps, training and evaluation; every run must be a complete Fetch run."""
+    return sum(played for _, played, _ in per_algorithm(root).values())

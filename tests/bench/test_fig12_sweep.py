@@ -28,7 +28,7 @@ import pytest
 from harness.spec import load_experiment
 
 from .conftest import RATES, RAW_STEPS, SWEEP_LINES, SWEEP_RATIOS
-from .sweep_steps import env_steps_played, per_algorithm
+from .sweep_steps import per_algorithm
 
 pytestmark = pytest.mark.bench
 PROFILE = os.environ.get("RRLBENCH_BENCH_FIG12", "")
@@ -54,7 +54,7 @@ def experiment_file(tmp_path: Path, algorithms: list[str]) -> Path:
     built-in's name); the run ids, and so the runs, are the same."""
     text = FIG12.read_text()
     if algorithms:
-        every = {s.algorithm for s in load_experiment("fig12").runs("smoke", 1)}
+        every = {algorithm for algorithm, _, _ in load_experiment("fig12").cells()}
         assert set(algorithms) <= every, f"fig12 has no algorithm {sorted(set(algorithms) - every)}"
         text, grids = re.subn(r"(?m)^algorithms = \[.*\]$", f"algorithms = {algorithms!r}".replace("'", '"'), text)
         assert grids == 1, "fig12.toml's grid is no longer one line: cut it another way"
@@ -67,7 +67,7 @@ def experiment_file(tmp_path: Path, algorithms: list[str]) -> Path:
     return path
 
 
-@pytest.mark.skipif(not PROFILE, reason="opt-in (hours at the thesis profile): nox -s bench-fig12 -- [PROFILE] [ALGORITHMS]")
+@pytest.mark.skipif(not PROFILE, reason="opt-in (hours at the thesis profile): nox -s bench-fig12 -- [PROFILE] [ALGORITHMS] [SEEDS]")
 def test_fig12_sweep_against_its_physics_limit(benchmark, tmp_path, raw_physics):
     def raw_rate() -> list[float]:
         rates = []
@@ -88,7 +88,8 @@ def test_fig12_sweep_against_its_physics_limit(benchmark, tmp_path, raw_physics)
     before = raw_rate()
     benchmark.pedantic(sweep, rounds=1, iterations=1)
     after = raw_rate()
-    steps = env_steps_played(store)
+    by_algorithm = per_algorithm(store)
+    steps = sum(played for _, played, _ in by_algorithm.values())
     stats = getattr(benchmark, "stats", None)
     if stats is None:  # --benchmark-disable
         return
@@ -100,10 +101,10 @@ def test_fig12_sweep_against_its_physics_limit(benchmark, tmp_path, raw_physics)
         env_steps=steps, wall_s=wall, limit_s=limit, wall_over_limit=wall / limit, raw_before=before, raw_after=after
     )
     SWEEP_LINES.append(
-        f"{len(list((store / 'runs').iterdir()))} runs, {steps:,} env steps (training and evaluation) in {wall:,.0f} s of wall time; "
+        f"{sum(n for n, _, _ in by_algorithm.values())} runs, {steps:,} env steps (training and evaluation) in {wall:,.0f} s of wall time; "
         f"the physics limit {limit:,.0f} s ({WORKERS} x {raw:,.0f} raw env steps/s, the median of {RAW_PASSES} raw passes before the "
         f"sweep, {statistics.median(before):,.0f}/s, and {RAW_PASSES} after, {statistics.median(after):,.0f}/s): "
         f"wall / limit = {wall / limit:.2f} (goal <= 1.5). Per algorithm, its runs' own wall time (summed) against raw physics:"
     )
-    for algorithm, (n, played, run_wall) in per_algorithm(store).items():
+    for algorithm, (n, played, run_wall) in by_algorithm.items():
         SWEEP_LINES.append(f"- {algorithm}: {n} runs, {played:,} env steps in {run_wall:,.0f} s, {played / run_wall / raw:.2f} of raw")
