@@ -4,7 +4,9 @@ Speeds are judged as ratios to the raw simulator measured in the same run, never
 The machines this runs on change speed in phases (a raw-physics round took 0.42 s, then 0.74 s, in
 one run on the AMD EPYC, 2026-12-18), so a benchmark may pair each of its rounds with a raw pass run
 just before it (`BaseBeforeEachRound`, pytest-benchmark's untimed `setup`); its ratio is then the
-median of the per-round ratios, and both sides of each see the same phase.
+median of the per-round ratios, and both sides of each see the same phase. A row between two
+benchmarks paired with the same base divides their paired ratios, so that each is judged against
+its own phase (the Mario rows: each training round against an emulator pass of its own).
 """
 
 from __future__ import annotations
@@ -132,6 +134,8 @@ def _row(what: str, a: str, b: str, goal: str) -> Row:
     if (a, b) in PAIRED:  # each round against the base pass just before it
         ratio, base = PAIRED[a, b]
         return what, RATES[a], base, ratio, goal
+    if shared := [base for x, base in PAIRED if x == a and (b, base) in PAIRED]:  # both paired with one base
+        return what, RATES[a], RATES[b], PAIRED[a, shared[0]][0] / PAIRED[b, shared[0]][0], goal
     return what, RATES[a], RATES[b], RATES[a] / RATES[b], goal
 
 

@@ -4,11 +4,18 @@ emulator frame rate measured in the same run.
 A training rate is the marginal one: the wall time of a long budget minus that of a short one, over
 the steps between them, so the workers' start-up (spawning, importing torch, booting the emulator)
 is not counted against the step loop. No evaluation runs: only `hogwild`, the training itself.
+
+The machine changes speed in phases, so each round of a training benchmark is paired with a raw
+emulator pass run just before its long run (pytest-benchmark's untimed `setup`: the short run, then
+the raw pass). A row's ratio is the median of the per-round ratios; rows between two training
+benchmarks (2 workers / 1, ICM / A3C) divide their per-round ratios to the emulator, so that each
+side is judged against the phase it ran in.
 """
 
 from __future__ import annotations
 
 import functools
+import statistics
 import time
 from types import SimpleNamespace
 
@@ -18,11 +25,12 @@ from algorithms import a3c, hogwild, icm
 from harness.envs import mario
 from harness.spec import RunSpec
 
-from .conftest import RATES, RATIOS
+from .conftest import PAIRED, RATES, RATIOS
 
 pytestmark = pytest.mark.bench
-FRAMES = 2000
+FRAMES = 1000  # NES frames in one raw pass (about 4 s here)
 SHORT, LONG = 50, 650  # agent steps per worker
+ROUNDS = 3  # rounds of each training benchmark, each with its own raw pass
 
 RATIOS += [
     ("Mario A3C agent steps per worker, 1 worker / (raw frames / skip)", "a3c_1", "mario_raw_agent", ">= 0.85"),
@@ -33,20 +41,25 @@ RATIOS += [
 ]
 
 
-def test_raw_emulator(benchmark):
-    """The emulator alone: one NES frame per call, the buttons held right (no wrappers, no reward)."""
+@pytest.fixture(scope="module")
+def raw_emulator():
+    """One raw pass: `FRAMES` NES frames, one per call, the buttons held right (no wrappers, no reward)."""
     env = mario.make_env("none")
     env.reset(seed=0)
     nes = env.unwrapped
 
-    def frames():
+    def frames() -> None:
         for i in range(FRAMES):
             nes._frame_advance(0b10000000 if i % 60 < 50 else 0b10000001)  # right, sometimes with A
 
-    benchmark.pedantic(frames, rounds=3, warmup_rounds=1)
+    yield frames
+    env.close()
+
+
+def test_raw_emulator(benchmark, raw_emulator):
+    benchmark.pedantic(raw_emulator, rounds=3, warmup_rounds=1)
     RATES["mario_raw_frames"] = FRAMES / benchmark.stats.stats.median if benchmark.stats else 0.0
     RATES["mario_raw_agent"] = RATES["mario_raw_frames"] / mario.Preprocess().frame_skip
-    env.close()
 
 
 def _train(algorithm: str, workers: int, steps: int) -> float:
@@ -61,12 +74,31 @@ def _train(algorithm: str, workers: int, steps: int) -> float:
     return time.perf_counter() - start
 
 
+def _timed(run) -> float:
+    start = time.perf_counter()
+    run()
+    return time.perf_counter() - start
+
+
 @pytest.mark.parametrize(("algorithm", "workers"), [("a3c", 1), ("a3c", 2), ("a3c-icm", 1)])
-def test_a3c_agent_steps(benchmark, algorithm, workers):
-    short = _train(algorithm, workers, SHORT)
-    long = benchmark.pedantic(_train, args=(algorithm, workers, LONG), rounds=1, iterations=1)
-    rate = (LONG - SHORT) * workers / (long - short)
-    RATES[f"{algorithm}_{workers}"] = rate
+def test_a3c_agent_steps(benchmark, raw_emulator, algorithm, workers):
+    shorts: list[float] = []  # per round: the short run's wall time
+    raws: list[float] = []  # per round: the raw pass's, just before the long run
+
+    def short_then_raw() -> None:  # untimed, before each timed long run
+        shorts.append(_train(algorithm, workers, SHORT))
+        raws.append(_timed(raw_emulator))
+
+    benchmark.pedantic(_train, args=(algorithm, workers, LONG), setup=short_then_raw, rounds=ROUNDS, iterations=1)
+    if getattr(benchmark, "stats", None) is None:  # --benchmark-disable: one untimed round
+        return
+    longs = benchmark.stats.stats.data
+    rates = [(LONG - SHORT) * workers / (long - short) for long, short in zip(longs, shorts, strict=True)]
+    raw_agent = [FRAMES / mario.Preprocess().frame_skip / t for t in raws]
+    name = f"{algorithm}_{workers}"
+    RATES[name] = statistics.median(rates)
+    PAIRED[name, "mario_raw_agent"] = statistics.median(r / b for r, b in zip(rates, raw_agent, strict=True)), statistics.median(raw_agent)
     if workers > 1:
-        RATES[f"{algorithm}_{workers}_per_worker"] = rate / workers
-    benchmark.extra_info.update(steps_per_s=rate, short_s=short, long_s=long)
+        RATES[f"{name}_per_worker"] = RATES[name] / workers
+        PAIRED[f"{name}_per_worker", "mario_raw_agent"] = PAIRED[name, "mario_raw_agent"][0] / workers, statistics.median(raw_agent)
+    benchmark.extra_info.update(steps_per_s=rates, short_s=shorts, long_s=longs, raw_agent_steps_per_s=raw_agent)
