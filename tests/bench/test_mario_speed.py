@@ -25,12 +25,13 @@ from algorithms import a3c, hogwild, icm
 from harness.envs import mario
 from harness.spec import RunSpec
 
-from .conftest import PAIRED, RATES, RATIOS
+from .conftest import PAIRED, RATES, RATIOS, BaseBeforeEachRound
 
 pytestmark = pytest.mark.bench
 FRAMES = 1000  # NES frames in one raw pass (about 4 s here)
 SHORT, LONG = 50, 650  # agent steps per worker
 ROUNDS = 3  # rounds of each training benchmark, each with its own raw pass
+SKIP = mario.Preprocess().frame_skip  # NES frames per agent step
 
 RATIOS += [
     ("Mario A3C agent steps per worker, 1 worker / (raw frames / skip)", "a3c_1", "mario_raw_agent", ">= 0.85"),
@@ -59,7 +60,7 @@ def raw_emulator():
 def test_raw_emulator(benchmark, raw_emulator):
     benchmark.pedantic(raw_emulator, rounds=3, warmup_rounds=1)
     RATES["mario_raw_frames"] = FRAMES / benchmark.stats.stats.median if benchmark.stats else 0.0
-    RATES["mario_raw_agent"] = RATES["mario_raw_frames"] / mario.Preprocess().frame_skip
+    RATES["mario_raw_agent"] = RATES["mario_raw_frames"] / SKIP
 
 
 def _train(algorithm: str, workers: int, steps: int) -> float:
@@ -74,31 +75,26 @@ def _train(algorithm: str, workers: int, steps: int) -> float:
     return time.perf_counter() - start
 
 
-def _timed(run) -> float:
-    start = time.perf_counter()
-    run()
-    return time.perf_counter() - start
-
-
 @pytest.mark.parametrize(("algorithm", "workers"), [("a3c", 1), ("a3c", 2), ("a3c-icm", 1)])
 def test_a3c_agent_steps(benchmark, raw_emulator, algorithm, workers):
     shorts: list[float] = []  # per round: the short run's wall time
-    raws: list[float] = []  # per round: the raw pass's, just before the long run
+    raw = BaseBeforeEachRound(raw_emulator, FRAMES // SKIP, "mario_raw_agent")  # per round: a raw pass just before the long run
 
     def short_then_raw() -> None:  # untimed, before each timed long run
         shorts.append(_train(algorithm, workers, SHORT))
-        raws.append(_timed(raw_emulator))
+        raw()
 
     benchmark.pedantic(_train, args=(algorithm, workers, LONG), setup=short_then_raw, rounds=ROUNDS, iterations=1)
     if getattr(benchmark, "stats", None) is None:  # --benchmark-disable: one untimed round
         return
     longs = benchmark.stats.stats.data
     rates = [(LONG - SHORT) * workers / (long - short) for long, short in zip(longs, shorts, strict=True)]
-    raw_agent = [FRAMES / mario.Preprocess().frame_skip / t for t in raws]
+    raw_agent = [raw.units / t for t in raw.times]
+    ratio, base = statistics.median(r / b for r, b in zip(rates, raw_agent, strict=True)), statistics.median(raw_agent)
     name = f"{algorithm}_{workers}"
     RATES[name] = statistics.median(rates)
-    PAIRED[name, "mario_raw_agent"] = statistics.median(r / b for r, b in zip(rates, raw_agent, strict=True)), statistics.median(raw_agent)
+    PAIRED[name, raw.name] = ratio, base
     if workers > 1:
         RATES[f"{name}_per_worker"] = RATES[name] / workers
-        PAIRED[f"{name}_per_worker", "mario_raw_agent"] = PAIRED[name, "mario_raw_agent"][0] / workers, statistics.median(raw_agent)
+        PAIRED[f"{name}_per_worker", raw.name] = ratio / workers, base
     benchmark.extra_info.update(steps_per_s=rates, short_s=shorts, long_s=longs, raw_agent_steps_per_s=raw_agent)
