@@ -326,7 +326,7 @@ def test_a_profile_with_a_report_of_its_own_is_reported_beside_the_experiments_s
     quick = read(root / "tables" / "fig11" / "per_run.csv")
     long = read(root / "tables" / "fig11-long" / "per_run.csv")
     assert len(quick) == 18 and {r["progress_mean"] for r in quick} == {"0.3"}
-    assert len(long) == 6 and {r["progress_mean"] for r in long} == {"0.6"}
+    assert len(long) == 18 and {r["progress_mean"] for r in long} == {"0.6"}
     text = (root / "REPORT.md").read_text()
     assert "## fig11\n" in text and "## fig11-long\n" in text and "profile `long`" in text
     assert (root / "figures" / "fig11-long" / "fig11.png").is_file()
