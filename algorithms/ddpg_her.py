@@ -1,47 +1,66 @@
-"""DDPG with hindsight experience replay (HER) on FetchPickAndPlace: end-to-end RL from the env's reward.
+"""DDPG with hindsight experience replay (HER), as its authors ran it: end-to-end RL from the env's reward.
 
 The other reading of the thesis's "existing baseline (Actor-critic) for e2e learning" (ch. 1.3, 4.1):
-in 2019 the existing end-to-end method for this task was DDPG + HER (Andrychowicz et al. 2017), which
-learns it from the sparse reward alone. One network acts over the whole episode with all four action
-dimensions, as `bc-e2e` does, but learns from the reward, not from the expert. Stable-Baselines3's
-`DDPG` with its `HerReplayBuffer` ("future" goals, k = 4) does the learning; this module feeds it the
-harness's env family, counts the budget in episodes and evaluates like the BC plugins.
+in 2019 the existing end-to-end method for FetchPickAndPlace was DDPG + HER (Andrychowicz et al. 2017;
+Plappert et al. 2018), which learns it from the sparse reward alone. One network acts over the whole
+episode with all four action dimensions, as `bc-e2e` does, but learns from the reward, not the expert.
 
-Hyperparameters. rl-baselines3-zoo publishes none for DDPG on this env: its `hyperparams/her.yml`
-(kept "only as a reference" since SB3 1.1) lists TQC for FetchPickAndPlace-v1 (k = 4 future, buffer
-1e6, batch 1024, gamma 0.95, lr 1e-3, tau 0.05, 3 x 512, two critics), and its only DDPG + HER entries
-are commented out (parking-v0: batch 256, gamma 0.95, lr 1e-3, Gaussian noise 0.2, 3 x 256;
-FetchReach-v1, FetchPush-v1: noise 0.2, normalised observations, 3 x 256). So the defaults are the HER
-authors' own DDPG settings, `DEFAULT_PARAMS` of openai/baselines `baselines/her/experiment/config.py`:
-actor and critic 3 x 256, Adam lr 1e-3 for both, buffer 1e6, polyak 0.95 (tau 0.05), batch 256,
-gamma 1 - 1/T = 0.98 (T = 50), Gaussian action noise 0.2, replay_k 4 with the future strategy,
-observations normalised by running statistics and clipped at 5, and 40 updates per 2 episodes
-(n_batches 40 per cycle of rollout_batch_size 2 on one worker). The warm-up, 1000 steps (20 episodes)
-of uniform random actions, is the zoo's `learning_starts` of its HER entries (FetchReach-v1,
-PandaReach-v1). Not in SB3's DDPG, so not here: baselines' random actions 30% of the time
-(`random_eps`), its action L2 penalty (`action_l2`) and its clipped target return.
+This file is the whole algorithm, written to follow openai/baselines `baselines/her/` (the HER authors'
+code) item by item: every entry of its `DEFAULT_PARAMS` (`experiment/config.py`) is a field of
+`DDPGHERConfig` below with the same default, and the choices where Stable-Baselines3 differs (the target
+networks blended after every gradient step, no target clip, no action penalty, no random actions,
+goal statistics of the env's goals, the achieved goal as an input, torch's layer init) are fields too,
+so that behaviour stays reachable by `--set`. docs/fig12.md has the item-by-item table with baselines'
+file and line for each. In one cycle (`train_every` episodes, baselines' rollout_batch_size 2):
 
-Rewards: `sparse` is the env's own -1 / 0; `dense` is FetchPickAndPlaceDense-v4's, minus the block's
-distance to the goal; HER relabels with the env's `compute_reward`, so under the same setting.
+1. each episode is played with the actor's action plus Gaussian noise (`noise_std`), clipped, and with
+   probability `random_eps` replaced by a uniform random action; it is stored whole (observations and
+   achieved goals at 51 instants, goals and actions at 50) in an episode buffer, and the normaliser is
+   fitted on 50 transitions sampled from it the way training samples them (relabelled goals included);
+2. `gradient_steps` updates (baselines' n_batches 40) of `batch_size` transitions, each drawn uniformly
+   over stored episodes and times, its goal replaced with probability 1 - 1/(1 + k) by an achieved goal
+   of a later instant of the same episode ("future", k = 4), the reward recomputed by the env's
+   `compute_reward`. Critic: the squared error to r + gamma Q'(o', g, pi'(o', g)), clipped to
+   [-1/(1 - gamma), 0]; actor: -Q(o, g, pi(o, g)) + action_l2 pi^2. Both gradients come from one
+   forward pass, before either network moves (baselines' one `sess.run`), then Adam steps both;
+3. the target networks are blended once: target <- polyak target + (1 - polyak) main.
+
+Networks see (o, g), each standardised by its running statistics and clipped at 5 after clipping the
+raw values at 200; the actor is tanh-squashed; hidden layers ReLU, Xavier-uniform weights, zero biases.
+
+Departures, each forced by the harness or too small to matter (docs/fig12.md): episodes run one after
+another in one env, not two side by side, so the second episode of a cycle acts on statistics that
+already include the first; each episode stores all 50 transitions (baselines' current code drops the
+50th when its vec env reports the time limit, the code of the 2018 paper kept it); the evaluation is
+the harness's (`eval_episodes` deterministic episodes every `eval_every` training episodes, on seeds of
+their own) instead of baselines' 10 test rollouts per epoch; Adam adds its epsilon to the
+bias-corrected root (torch) where baselines' MpiAdam adds it before the correction (1e-8 either way);
+the statistics accumulate in float64 (baselines: float32).
+
+Rewards: `sparse` is the env's own -1 / 0; `dense` (FetchPickAndPlace only) is
+FetchPickAndPlaceDense-v4's, minus the block's distance to the goal; relabelled rewards come from the
+same `compute_reward`, so under the same setting. The target clip assumes rewards in [-1, 0]: `dense`
+can fall below -1 a step, the clip still bounds the return by -1/(1 - gamma) as baselines does.
 
 Protocol, as the BC plugins': training episode k resets with `train_seed(seed, k)`; the deterministic
 policy (no noise) is evaluated at episode 0, every `eval_every` training episodes and at the end, on
-`eval_episodes` episodes with `eval_seed(seed, j)`, in an env of its own. Single process; one seed gives
-the same numbers on one kind of CPU. A checkpoint at every evaluation point (networks, optimisers, the
-filled part of the replay buffer, normalisation statistics, counters and every RNG SB3 draws from)
-lets a stopped run continue bit for bit.
+`eval_episodes` episodes with `eval_seed(seed, j)`, in an env of its own. One numpy Generator (seeded
+with the run seed) draws every random number after the networks' init (torch, seeded likewise); a
+checkpoint at every evaluation point (networks, targets, optimisers, the stored episodes, the
+normaliser's sums, the counters, the generator) lets a stopped run continue bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import random
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
+from torch import nn
 
 from harness.envs import fetch
 from harness.plugin import Algorithm, InputError, RunContext, eval_seed, train_seed
@@ -49,165 +68,188 @@ from harness.plugin import Algorithm, InputError, RunContext, eval_seed, train_s
 
 @dataclass(frozen=True)
 class DDPGHERConfig:
-    learning_rate: float = 1e-3  # Adam, actor and critic alike (baselines: Q_lr = pi_lr = 1e-3)
-    gamma: float = 0.98  # discount (baselines: 1 - 1/T, T = 50 steps)
-    tau: float = 0.05  # target networks' soft update (baselines: polyak 0.95)
-    batch_size: int = 256  # transitions per update, 80% of them relabelled (k = 4)
-    buffer_size: int = 1_000_000  # replay capacity in transitions, at most MAX_BUFFER (a run holds at most budget x 50)
-    hidden: int = 256  # units per hidden layer, actor and critic
-    layers: int = 3  # hidden layers, actor and critic
-    noise_std: float = 0.2  # Gaussian exploration noise on the actor's action in training (0: none)
-    n_sampled_goal: int = 4  # HER's k: relabelled transitions per real one
-    goal_selection: str = "future"  # HER goals: future, final or episode
-    learning_starts: int = 1000  # env steps of uniform random actions before the first update
-    train_every: int = 2  # training episodes between update rounds (baselines: rollout_batch_size 2)
-    gradient_steps: int = 40  # updates per round (baselines: n_batches 40)
-    normalise: bool = True  # observations and goals standardised by running statistics, clipped at 5
+    # ---- baselines DEFAULT_PARAMS, item by item (experiment/config.py), with their defaults
+    layers: int = 3  # hidden layers, actor and critic ('layers')
+    hidden: int = 256  # units per hidden layer ('hidden')
+    actor_lr: float = 1e-3  # Adam learning rate of the actor ('pi_lr')
+    critic_lr: float = 1e-3  # Adam learning rate of the critic ('Q_lr')
+    buffer_size: int = 1_000_000  # replay capacity in transitions, at most MAX_BUFFER ('buffer_size'; a run holds at most budget x 50)
+    polyak: float = 0.95  # target <- polyak target + (1 - polyak) main ('polyak')
+    action_l2: float = 1.0  # actor loss penalty on the squared action ('action_l2')
+    clip_obs: float = 200.0  # raw observations and goals clipped to +-this before normalising ('clip_obs')
+    train_every: int = 2  # training episodes per cycle, one update round after each cycle ('rollout_batch_size')
+    gradient_steps: int = 40  # updates per cycle ('n_batches')
+    batch_size: int = 256  # transitions per update ('batch_size')
+    random_eps: float = 0.3  # probability of a uniformly random action in training ('random_eps')
+    noise_std: float = 0.2  # Gaussian noise on the actor's action in training, times max_u = 1 ('noise_eps'; 0: none)
+    goal_selection: str = "future"  # HER goals: future (baselines' 'replay_strategy'), final, episode, or none (no relabelling)
+    n_sampled_goal: int = 4  # HER's k: a goal is relabelled with probability 1 - 1/(1 + k) ('replay_k')
+    norm_eps: float = 0.01  # the normaliser's smallest standard deviation ('norm_eps')
+    norm_clip: float = 5.0  # standardised inputs clipped to +-this ('norm_clip')
+    # ---- not in DEFAULT_PARAMS but fixed in baselines' code (her.py, ddpg.py, actor_critic.py, util.py)
+    gamma: float = 0.98  # discount: 1 - 1/T with T = 50 steps (config.prepare_params)
+    clip_target: bool = True  # the critic's target clipped to [-1/(1 - gamma), 0] (configure_ddpg, clip_return)
+    target_update: str = "cycle"  # blend the targets once per cycle ("cycle", her.py) or after every update ("step", SB3)
+    joint_update: bool = True  # both losses from one forward before either net moves (True) or the critic first (SB3)
+    goal_stats: str = "relabelled"  # fit the goal normaliser on training's relabelled goals, or the env's ("env", SB3)
+    inputs: str = "obs-goal"  # network input (o, g), or (o, achieved goal, g) as SB3's dict policy ("obs-achieved-goal")
+    init: str = "xavier"  # hidden and output weights: Xavier-uniform, zero biases (util.nn), or torch's default ("torch")
+    learning_starts: int = 0  # env steps of uniform random actions before the first update (baselines: 0; SB3's zoo: 1000)
+    normalise: bool = True  # standardise inputs by running statistics (baselines always does)
 
 
-GOALS = ("future", "final", "episode")
-NORM_CLIP = 5.0  # baselines: norm_clip
-NORM_EPS = 0.01**2  # baselines' norm_eps 0.01 on the std, as SB3's epsilon on the variance
-MAX_BUFFER = 1_000_000  # a full buffer checkpoints to ~540 MB; a checkpoint may unpack to 1 GiB at most
+GOALS = ("future", "final", "episode", "none")
+TARGET_UPDATES = ("cycle", "step")
+GOAL_STATS = ("relabelled", "env")
+INPUTS = ("obs-goal", "obs-achieved-goal")
+INITS = ("xavier", "torch")
+MAX_BUFFER = 1_000_000  # a full buffer checkpoints to ~150 MB; a checkpoint may unpack to 1 GiB at most
+MAX_U = 1.0  # the Fetch action bound ('max_u')
 
 
 def validate(config: DDPGHERConfig) -> None:
     """Values the types allow but DDPG + HER cannot take, each as one sentence."""
-    if config.learning_rate <= 0 or not 0 < config.gamma <= 1 or not 0 < config.tau <= 1:
-        raise InputError("ddpg-her: learning_rate must be positive, gamma and tau in (0, 1]")
+    if min(config.actor_lr, config.critic_lr) <= 0 or not 0 < config.gamma <= 1 or not 0 <= config.polyak < 1:
+        raise InputError("ddpg-her: actor_lr and critic_lr must be positive, gamma in (0, 1] and polyak in [0, 1)")
     if min(config.batch_size, config.hidden, config.layers, config.train_every) <= 0:
         raise InputError("ddpg-her: batch_size, hidden, layers and train_every must be positive")
     if not fetch.EPISODE_STEPS <= config.buffer_size <= MAX_BUFFER:
         raise InputError(f"ddpg-her: buffer_size must hold one episode ({fetch.EPISODE_STEPS} transitions) and at most {MAX_BUFFER}")
-    if min(config.n_sampled_goal, config.learning_starts, config.gradient_steps) < 0 or config.noise_std < 0:
-        raise InputError("ddpg-her: n_sampled_goal, learning_starts, gradient_steps and noise_std must be at least 0")
-    if config.goal_selection not in GOALS:
-        raise InputError(f"ddpg-her: goal_selection is one of {', '.join(GOALS)}, not {config.goal_selection!r}")
+    if min(config.n_sampled_goal, config.learning_starts, config.gradient_steps, config.noise_std, config.action_l2) < 0:
+        raise InputError("ddpg-her: n_sampled_goal, learning_starts, gradient_steps, noise_std and action_l2 must be at least 0")
+    if not 0 <= config.random_eps <= 1 or min(config.norm_eps, config.norm_clip, config.clip_obs) <= 0:
+        raise InputError("ddpg-her: random_eps must be in [0, 1], norm_eps, norm_clip and clip_obs positive")
+    for name, value, allowed in (
+        ("goal_selection", config.goal_selection, GOALS),
+        ("target_update", config.target_update, TARGET_UPDATES),
+        ("goal_stats", config.goal_stats, GOAL_STATS),
+        ("inputs", config.inputs, INPUTS),
+        ("init", config.init, INITS),
+    ):
+        if value not in allowed:
+            raise InputError(f"ddpg-her: {name} is one of {', '.join(allowed)}, not {value!r}")
 
 
-# ---------------------------------------------------------------- the model
+# ---------------------------------------------------------------- the parts
 
 
-class EpisodeSeeds(gym.Wrapper):
-    """Resets training episode k with `train_seed(run seed, k)`, whatever seed the vec env passes."""
+class Normaliser:
+    """baselines' `Normalizer`: running sums, the count starting at 1, std at least `eps`, output clipped."""
 
-    def __init__(self, env: gym.Env, run_seed: int) -> None:
-        super().__init__(env)
-        self.run_seed = run_seed
-        self.episode = 0  # the index of the episode the next reset starts
+    def __init__(self, size: int, eps: float, clip: float) -> None:
+        self.eps, self.clip = eps, clip
+        self.sum, self.sumsq, self.count = np.zeros(size), np.zeros(size), 1.0
+        self.mean, self.std = np.zeros(size, np.float32), np.ones(size, np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(seed=train_seed(self.run_seed, self.episode), options=options)
-        self.episode += 1
-        return obs, info
+    def update(self, v: np.ndarray) -> None:
+        """Add the rows of `v` (n, size) and recompute mean and std (baselines: update, recompute_stats)."""
+        self.sum += v.sum(axis=0, dtype=np.float64)
+        self.sumsq += np.square(v, dtype=np.float64).sum(axis=0)
+        self.count += len(v)
+        self._recompute()
 
+    def _recompute(self) -> None:
+        mean = self.sum / self.count
+        self.mean = mean.astype(np.float32)
+        self.std = np.sqrt(np.maximum(self.eps**2, self.sumsq / self.count - mean**2)).astype(np.float32)
 
-@dataclass
-class Learner:
-    """SB3's DDPG on the training env, the env's seed counter and the observation normaliser (or None)."""
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        return np.clip((v - self.mean) / self.std, -self.clip, self.clip)
 
-    model: Any  # stable_baselines3.DDPG
-    seeds: EpisodeSeeds
-    norm: Any  # stable_baselines3's VecNormalize, or None
+    def state(self) -> dict[str, Any]:
+        return {"sum": torch.from_numpy(self.sum.copy()), "sumsq": torch.from_numpy(self.sumsq.copy()), "count": self.count}
 
-
-def build(config: DDPGHERConfig, reward: str, seed: int, budget: int, device: str = "cpu") -> Learner:
-    """DDPG + HER as the config says, for a run of `budget` episodes; SB3 seeds python, numpy, torch and its
-    action space with the run seed."""
-    from stable_baselines3 import DDPG, HerReplayBuffer
-    from stable_baselines3.common.logger import Logger
-    from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    seeds = EpisodeSeeds(fetch.make_env(reward), seed)
-    venv: Any = DummyVecEnv([lambda: seeds])
-    norm = None
-    if config.normalise:
-        venv = norm = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=NORM_CLIP, gamma=config.gamma, epsilon=NORM_EPS)
-    noise = None
-    if config.noise_std > 0:
-        noise = NormalActionNoise(np.zeros(fetch.ACTION_DIM), np.full(fetch.ACTION_DIM, config.noise_std))
-    model = DDPG(
-        "MultiInputPolicy",
-        venv,
-        learning_rate=config.learning_rate,
-        buffer_size=min(config.buffer_size, budget * fetch.EPISODE_STEPS),  # the same run, less memory
-        learning_starts=config.learning_starts,
-        batch_size=config.batch_size,
-        tau=config.tau,
-        gamma=config.gamma,
-        # One episode per learn() call and no update inside it: train() below runs the rounds, so
-        # evaluation points fall on any episode (the same calls as train_freq=(train_every, "episode")).
-        train_freq=(1, "episode"),
-        gradient_steps=0,
-        action_noise=noise,
-        replay_buffer_class=HerReplayBuffer,
-        replay_buffer_kwargs={"n_sampled_goal": config.n_sampled_goal, "goal_selection_strategy": config.goal_selection},
-        policy_kwargs={"net_arch": [config.hidden] * config.layers},
-        seed=seed,
-        device=device,
-        verbose=0,
-    )
-    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's own logger would make a folder per learn()
-    return Learner(model, seeds, norm)
+    def load(self, state: dict[str, Any]) -> None:
+        self.sum, self.sumsq, self.count = state["sum"].numpy().copy(), state["sumsq"].numpy().copy(), float(state["count"])
+        self._recompute()
 
 
-class Greedy:
-    """The deterministic policy as a Fetch controller: the actor's action for the normalised observation."""
+class EpisodeBuffer:
+    """Whole episodes (baselines' `ReplayBuffer`), with HER's goals drawn for a whole batch at once.
 
-    def __init__(self, learner: Learner) -> None:
-        self.learner = learner
+    Per stored episode: o and ag at T + 1 instants, g and u at T. When full, a new episode replaces a
+    uniformly random one (baselines' `_get_storage_idx`)."""
 
-    def reset(self, obs: dict) -> None:
-        pass
+    KEYS = ("o", "ag", "g", "u")
 
-    def act(self, obs: dict) -> np.ndarray:
-        norm = self.learner.norm
-        action, _ = self.learner.model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)
-        return np.asarray(action, dtype=np.float32)
+    def __init__(self, episodes: int, dim_o: int, dim_g: int, dim_u: int, steps: int) -> None:
+        self.steps, self.size, self.n = steps, episodes, 0
+        self.o = np.zeros((episodes, steps + 1, dim_o), np.float32)
+        self.ag = np.zeros((episodes, steps + 1, dim_g), np.float32)
+        self.g = np.zeros((episodes, steps, dim_g), np.float32)
+        self.u = np.zeros((episodes, steps, dim_u), np.float32)
+
+    def store(self, episode: dict[str, np.ndarray], rng: np.random.Generator) -> None:
+        i = self.n if self.n < self.size else int(rng.integers(0, self.size))
+        for k in self.KEYS:
+            getattr(self, k)[i] = episode[k]
+        self.n = min(self.n + 1, self.size)
+
+    def sample(
+        self, rng: np.random.Generator, n: int, future_p: float, strategy: str, episodes: slice | None = None
+    ) -> dict[str, np.ndarray]:
+        """`n` transitions (baselines' `_sample_her_transitions`): episode and time uniform, the goal
+        replaced with probability `future_p` by the achieved goal of instant t' in [t + 1, T] ("future"),
+        T ("final") or [1, T] ("episode"). `episodes` limits the draw to some stored episodes."""
+        first, last = (episodes.start, episodes.stop) if episodes is not None else (0, self.n)
+        T = self.steps
+        ep = rng.integers(first, last, n)
+        t = rng.integers(T, size=n)
+        g = self.g[ep, t]
+        her = rng.uniform(size=n) < future_p
+        offset = (rng.uniform(size=n) * (T - t)).astype(np.int64)
+        if strategy == "future":
+            later = t + 1 + offset
+        elif strategy == "final":
+            later = np.full(n, T)
+        else:  # episode
+            later = 1 + (rng.uniform(size=n) * T).astype(np.int64)
+        g[her] = self.ag[ep[her], later[her]]
+        return {"o": self.o[ep, t], "o2": self.o[ep, t + 1], "ag": self.ag[ep, t], "ag2": self.ag[ep, t + 1], "g": g, "u": self.u[ep, t]}
+
+    def state(self) -> dict[str, Any]:
+        return {k: torch.from_numpy(getattr(self, k)[: self.n].copy()) for k in self.KEYS} | {"n": self.n}
+
+    def load(self, state: dict[str, Any]) -> None:
+        self.n = int(state["n"])
+        for k in self.KEYS:
+            getattr(self, k)[: self.n] = state[k].numpy()
 
 
-# ---------------------------------------------------------------- checkpoints
+def mlp(inputs: int, hidden: int, layers: int, outputs: int, init: str) -> nn.Sequential:
+    """`layers` ReLU layers of `hidden` units and a linear output (baselines' util.nn)."""
+    sizes = [inputs] + [hidden] * layers
+    parts: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        parts += [nn.Linear(a, b), nn.ReLU()]
+    parts.append(nn.Linear(sizes[-1], outputs))
+    if init == "xavier":
+        for m in parts:
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                nn.init.zeros_(m.bias)
+    return nn.Sequential(*parts)
 
 
-ARRAYS = ("actions", "rewards", "dones", "timeouts", "ep_start", "ep_length")  # the replay buffer's per-transition arrays
+class Actor(nn.Module):
+    def __init__(self, inputs: int, config: DDPGHERConfig, dim_u: int) -> None:
+        super().__init__()
+        self.net = mlp(inputs, config.hidden, config.layers, dim_u, config.init)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return MAX_U * torch.tanh(self.net(x))
 
 
-def buffer_state(buffer: Any) -> dict[str, Any]:
-    """The filled part of the HER buffer as tensors (infos stay out: compute_reward does not read them)."""
-    n = buffer.buffer_size if buffer.full else buffer.pos
-    state: dict[str, Any] = {k: torch.from_numpy(getattr(buffer, k)[:n]) for k in ARRAYS}
-    for part in ("observations", "next_observations"):
-        state |= {f"{part}.{k}": torch.from_numpy(v[:n]) for k, v in getattr(buffer, part).items()}
-    return state | {"pos": buffer.pos, "full": buffer.full, "current_ep_start": torch.from_numpy(buffer._current_ep_start.copy())}
+class Critic(nn.Module):
+    def __init__(self, inputs: int, config: DDPGHERConfig, dim_u: int) -> None:
+        super().__init__()
+        self.net = mlp(inputs + dim_u, config.hidden, config.layers, 1, config.init)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([x, u / MAX_U], dim=1))
 
 
-def load_buffer(buffer: Any, state: dict[str, Any]) -> None:
-    n = len(state["actions"])
-    for k in ARRAYS:
-        getattr(buffer, k)[:n] = state[k].numpy()
-    for part in ("observations", "next_observations"):
-        for k, v in getattr(buffer, part).items():
-            v[:n] = state[f"{part}.{k}"].numpy()
-    buffer.pos, buffer.full = int(state["pos"]), bool(state["full"])
-    buffer._current_ep_start[:] = state["current_ep_start"].numpy()
-
-
-def rng_state(learner: Learner) -> dict[str, Any]:
-    """Every RNG a run draws from: torch, numpy's global one (HER's goal sampling, the action noise), python's,
-    and the action space's (warm-up actions)."""
-    name, keys, pos, has_gauss, gauss = np.random.get_state(legacy=True)
-    numpy = {"name": name, "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)), "pos": pos, "has_gauss": has_gauss, "gauss": gauss}
-    space = learner.model.action_space.np_random.bit_generator.state
-    return {"torch": torch.get_rng_state(), "numpy": numpy, "python": random.getstate(), "action_space": space}
-
-
-def load_rng(learner: Learner, state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    n = state["numpy"]
-    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
-    random.setstate(state["python"])
-    learner.model.action_space.np_random.bit_generator.state = state["action_space"]
+# ---------------------------------------------------------------- the learner
 
 
 @dataclass
@@ -219,57 +261,171 @@ class Progress:
     updates: int = 0  # gradient steps
     wins: int = 0  # training episodes since the last evaluation point that ended in success
     played: int = 0  # training episodes since the last evaluation point
-    critic_loss: float = 0.0  # summed over the update rounds since the last evaluation point
+    critic_loss: float = 0.0  # summed over the updates since the last evaluation point
     actor_loss: float = 0.0
-    rounds: int = 0  # update rounds since the last evaluation point
+    q_mean: float = 0.0  # the critic's Q(o, g, pi(o, g)), summed likewise
+    logged: int = 0  # updates since the last evaluation point
+
+
+class Learner:
+    """DDPG + HER for one env: networks, targets, optimisers, normalisers, the episode buffer and the RNG."""
+
+    def __init__(self, config: DDPGHERConfig, env: gym.Env, seed: int, budget: int) -> None:
+        space = env.observation_space
+        self.config = config
+        self.compute_reward = env.unwrapped.compute_reward  # type: ignore[attr-defined]  # a GoalEnv
+        self.dim_o, self.dim_g = space["observation"].shape[0], space["desired_goal"].shape[0]  # type: ignore[index]
+        self.dim_u = env.action_space.shape[0]  # type: ignore[index]
+        inputs = self.dim_o + self.dim_g * (2 if config.inputs == "obs-achieved-goal" else 1)
+        torch.manual_seed(seed)
+        self.actor, self.critic = Actor(inputs, config, self.dim_u), Critic(inputs, config, self.dim_u)
+        self.actor_target, self.critic_target = Actor(inputs, config, self.dim_u), Critic(inputs, config, self.dim_u)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+            p.requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, eps=1e-8, fused=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, eps=1e-8, fused=True)
+        self.o_stats = Normaliser(self.dim_o, config.norm_eps, config.norm_clip)
+        self.g_stats = Normaliser(self.dim_g, config.norm_eps, config.norm_clip)
+        episodes = min(config.buffer_size, budget * fetch.EPISODE_STEPS) // fetch.EPISODE_STEPS  # the same run, less memory
+        self.buffer = EpisodeBuffer(episodes, self.dim_o, self.dim_g, self.dim_u, fetch.EPISODE_STEPS)
+        self.rng = np.random.default_rng(seed)
+        self.future_p = 0.0 if config.goal_selection == "none" else 1 - 1 / (1 + config.n_sampled_goal)
+        self.clip_return = 1 / (1 - config.gamma) if config.clip_target and config.gamma < 1 else float("inf")
+
+    def inputs(self, o: np.ndarray, ag: np.ndarray, g: np.ndarray) -> torch.Tensor:
+        """The networks' input rows for raw (n, dim) arrays: clipped, standardised, concatenated."""
+        c = self.config
+        o, ag, g = (np.clip(v, -c.clip_obs, c.clip_obs) for v in (o, ag, g))
+        if c.normalise:
+            o, ag, g = self.o_stats(o), self.g_stats(ag), self.g_stats(g)
+        parts = (o, ag, g) if c.inputs == "obs-achieved-goal" else (o, g)
+        return torch.from_numpy(np.concatenate(parts, axis=1, dtype=np.float32))
+
+    def act(self, obs: dict, explore: bool, random: bool = False) -> np.ndarray:
+        """The actor's action for one observation; in training with noise and `random_eps` random actions
+        (baselines' get_actions), or uniform when `random` (the warm-up)."""
+        c, rng = self.config, self.rng
+        if random:
+            return rng.uniform(-MAX_U, MAX_U, self.dim_u).astype(np.float32)
+        x = self.inputs(obs["observation"][None], obs["achieved_goal"][None], obs["desired_goal"][None])
+        with torch.inference_mode():
+            u = self.actor(x)[0].numpy().astype(np.float64)
+        if explore:
+            u = np.clip(u + c.noise_std * MAX_U * rng.standard_normal(self.dim_u), -MAX_U, MAX_U)
+            if rng.uniform() < c.random_eps:
+                u = rng.uniform(-MAX_U, MAX_U, self.dim_u)
+        return u.astype(np.float32)
+
+    def store(self, episode: dict[str, np.ndarray]) -> None:
+        """The episode into the buffer, then the normaliser fitted on T transitions sampled from it as
+        training samples them (baselines' store_episode)."""
+        self.buffer.store(episode, self.rng)
+        if not self.config.normalise:
+            return
+        T = fetch.EPISODE_STEPS
+        one = EpisodeBuffer(1, self.dim_o, self.dim_g, self.dim_u, T)
+        one.store(episode, self.rng)
+        p = self.future_p if self.config.goal_stats == "relabelled" else 0.0
+        s = one.sample(self.rng, T, p, self.config.goal_selection if p else "future")
+        c = self.config
+        self.o_stats.update(np.clip(s["o"], -c.clip_obs, c.clip_obs))
+        self.g_stats.update(np.clip(s["g"], -c.clip_obs, c.clip_obs))
+
+    def update(self) -> tuple[float, float, float]:
+        """One gradient step of critic and actor on a relabelled batch: (critic loss, actor loss, mean Q)."""
+        c = self.config
+        s = self.buffer.sample(self.rng, c.batch_size, self.future_p, c.goal_selection)
+        r = torch.from_numpy(np.asarray(self.compute_reward(s["ag2"], s["g"], None), dtype=np.float32)).unsqueeze(1)
+        x, x2, u = self.inputs(s["o"], s["ag"], s["g"]), self.inputs(s["o2"], s["ag2"], s["g"]), torch.from_numpy(s["u"])
+        with torch.no_grad():
+            y = (r + c.gamma * self.critic_target(x2, self.actor_target(x2))).clamp_(-self.clip_return, 0.0)
+        critic_loss = (y - self.critic(x, u)).pow(2).mean()
+        if not c.joint_update:  # SB3: the critic moves first, the actor then follows the moved critic
+            apply(self.critic_opt, self.critic, critic_loss)
+        pi = self.actor(x)
+        q_pi = self.critic(x, pi)
+        actor_loss = -q_pi.mean() + c.action_l2 * (pi / MAX_U).pow(2).mean()
+        if c.joint_update:  # baselines: both gradients before either net moves
+            critic_grads = torch.autograd.grad(critic_loss, list(self.critic.parameters()))
+            apply(self.actor_opt, self.actor, actor_loss)
+            apply(self.critic_opt, self.critic, grads=critic_grads)
+        else:
+            apply(self.actor_opt, self.actor, actor_loss)
+        if c.target_update == "step":
+            self.blend()
+        return float(critic_loss.detach()), float(actor_loss.detach()), float(q_pi.detach().mean())
+
+    def blend(self) -> None:
+        """target <- polyak target + (1 - polyak) main, for actor and critic."""
+        w = 1.0 - self.config.polyak
+        for target, main in ((self.actor_target, self.actor), (self.critic_target, self.critic)):
+            torch._foreach_lerp_(list(target.parameters()), list(main.parameters()), w)
+
+    def nets(self) -> Iterator[tuple[str, nn.Module]]:
+        yield from (
+            ("actor", self.actor),
+            ("critic", self.critic),
+            ("actor_target", self.actor_target),
+            ("critic_target", self.critic_target),
+        )
+
+
+def apply(opt: torch.optim.Optimizer, net: nn.Module, loss: torch.Tensor | None = None, grads: Any = None) -> None:
+    """An Adam step of `net` on `grads`, or on `loss`'s gradient with respect to `net` alone."""
+    params = list(net.parameters())
+    if grads is None:
+        assert loss is not None
+        grads = torch.autograd.grad(loss, params)
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g
+    opt.step()
+
+
+class Greedy:
+    """The deterministic policy as a Fetch controller."""
+
+    def __init__(self, learner: Learner) -> None:
+        self.learner = learner
+
+    def reset(self, obs: dict) -> None:
+        pass
+
+    def act(self, obs: dict) -> np.ndarray:
+        return self.learner.act(obs, explore=False)
+
+
+# ---------------------------------------------------------------- checkpoints
 
 
 def save(ctx: RunContext, learner: Learner, p: Progress) -> None:
-    model, norm = learner.model, learner.norm
-    stats = (
-        {k: {"mean": torch.from_numpy(r.mean), "var": torch.from_numpy(r.var), "count": r.count} for k, r in norm.obs_rms.items()}
-        if norm
-        else {}
-    )
     ctx.checkpoint(
         {
             "algorithm": "ddpg-her",
             "progress": dataclasses.asdict(p),
-            "policy": model.policy.state_dict(),
-            "actor_optimizer": model.actor.optimizer.state_dict(),
-            "critic_optimizer": model.critic.optimizer.state_dict(),
-            "counters": {"num_timesteps": model.num_timesteps, "n_updates": model._n_updates, "episode_num": model._episode_num},
-            "buffer": buffer_state(model.replay_buffer),
-            "obs_rms": stats,
-            "rng": rng_state(learner),
+            "nets": {name: net.state_dict() for name, net in learner.nets()},
+            "actor_optimizer": learner.actor_opt.state_dict(),
+            "critic_optimizer": learner.critic_opt.state_dict(),
+            "o_stats": learner.o_stats.state(),
+            "g_stats": learner.g_stats.state(),
+            "buffer": learner.buffer.state(),
+            "rng": learner.rng.bit_generator.state,
         }
     )
 
 
 def restore(learner: Learner, state: dict[str, Any]) -> Progress:
-    """The learner as the checkpoint left it, its env reset to the next training episode as an
-    uninterrupted run's vec env had auto-reset it (the normaliser not updated twice)."""
-    model, norm = learner.model, learner.norm
-    model.policy.load_state_dict(state["policy"])
-    model.actor.optimizer.load_state_dict(state["actor_optimizer"])
-    model.critic.optimizer.load_state_dict(state["critic_optimizer"])
-    c = state["counters"]
-    model.num_timesteps, model._n_updates, model._episode_num = int(c["num_timesteps"]), int(c["n_updates"]), int(c["episode_num"])
-    load_buffer(model.replay_buffer, state["buffer"])
-    p = Progress(**state["progress"])
-    learner.seeds.episode = p.episodes
-    if norm is not None:
-        for k, r in norm.obs_rms.items():
-            saved = state["obs_rms"][k]
-            r.mean, r.var, r.count = saved["mean"].numpy().copy(), saved["var"].numpy().copy(), float(saved["count"])
-        norm.training = False  # this reset was counted in the statistics before the checkpoint
-    model._last_obs = model.env.reset()
-    model._last_episode_starts = np.ones((1,), dtype=bool)
-    if norm is not None:
-        norm.training = True
-        model._last_original_obs = norm.get_original_obs()
-    load_rng(learner, state["rng"])
-    return p
+    """The learner as the checkpoint left it."""
+    for name, net in learner.nets():
+        net.load_state_dict(state["nets"][name])
+    learner.actor_opt.load_state_dict(state["actor_optimizer"])
+    learner.critic_opt.load_state_dict(state["critic_optimizer"])
+    learner.o_stats.load(state["o_stats"])
+    learner.g_stats.load(state["g_stats"])
+    learner.buffer.load(state["buffer"])
+    learner.rng.bit_generator.state = state["rng"]
+    return Progress(**state["progress"])
 
 
 # ---------------------------------------------------------------- training
@@ -287,45 +443,53 @@ def evaluate(ctx: RunContext, env: gym.Env, learner: Learner, p: Progress) -> tu
     return wins / ctx.eval_episodes, returns / ctx.eval_episodes
 
 
-def train_episode(learner: Learner, config: DDPGHERConfig, p: Progress) -> None:
-    """One explored training episode into the buffer, then an update round when one is due: every
-    `train_every` episodes once past `learning_starts` steps, as SB3's learn() would with
-    train_freq=(train_every, "episode") and gradient_steps."""
-    model = learner.model
-    model.learn(total_timesteps=fetch.EPISODE_STEPS, reset_num_timesteps=False)  # exactly one episode: 50 steps, no early end
-    p.episodes, p.env_steps = p.episodes + 1, int(model.num_timesteps)
-    p.played += 1
-    p.wins += bool(model.ep_success_buffer and model.ep_success_buffer[-1])
-    if p.episodes % config.train_every == 0 and model.num_timesteps > config.learning_starts and config.gradient_steps > 0:
-        model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)
-        logged = model.logger.name_to_value
-        p.updates += config.gradient_steps
-        p.critic_loss += float(logged["train/critic_loss"])
-        p.actor_loss += float(logged["train/actor_loss"])
-        p.rounds += 1
+def train_episode(env: gym.Env, learner: Learner, run_seed: int, p: Progress) -> None:
+    """One explored training episode of 50 steps into the buffer, then a cycle's updates when one is due:
+    every `train_every` episodes once past `learning_starts` steps, the targets blended after them."""
+    c, T = learner.config, fetch.EPISODE_STEPS
+    obs, _ = env.reset(seed=train_seed(run_seed, p.episodes))
+    ep = {k: np.zeros(getattr(learner.buffer, k).shape[1:], np.float32) for k in EpisodeBuffer.KEYS}
+    info: dict[str, Any] = {}
+    for t in range(T):
+        ep["o"][t], ep["ag"][t], ep["g"][t] = obs["observation"], obs["achieved_goal"], obs["desired_goal"]
+        u = learner.act(obs, explore=True, random=p.env_steps + t < c.learning_starts)
+        ep["u"][t] = u
+        obs, _, _, _, info = env.step(u)
+    ep["o"][T], ep["ag"][T] = obs["observation"], obs["achieved_goal"]
+    learner.store(ep)
+    p.episodes, p.env_steps, p.played = p.episodes + 1, p.env_steps + T, p.played + 1
+    p.wins += bool(info.get("is_success", 0.0))
+    if p.episodes % c.train_every == 0 and p.env_steps > c.learning_starts and c.gradient_steps > 0:
+        for _ in range(c.gradient_steps):
+            critic_loss, actor_loss, q = learner.update()
+            p.critic_loss, p.actor_loss, p.q_mean = p.critic_loss + critic_loss, p.actor_loss + actor_loss, p.q_mean + q
+        if c.target_update == "cycle":
+            learner.blend()
+        p.updates += c.gradient_steps
+        p.logged += c.gradient_steps
 
 
 def train(ctx: RunContext) -> dict[str, Any]:
-    config = ctx.config
-    learner = build(config, ctx.spec.reward, ctx.spec.seed, ctx.budget, ctx.device)
-    model = learner.model
-    env = fetch.make_env(ctx.spec.reward)  # evaluation's own env: the training env stays mid-run
+    make = lambda: fetch.make_goal_env(ctx.spec.env, ctx.spec.reward)  # noqa: E731
+    train_env, env = make(), make()  # evaluation has an env of its own
+    learner = Learner(ctx.config, train_env, ctx.spec.seed, ctx.budget)
 
     def point() -> float:
         success, ret = evaluate(ctx, env, learner, p)
-        rounds = p.rounds or None
+        n = p.logged or None
         ctx.log(
             episode=p.episodes,
             env_step=p.env_steps,
             success_rate=success,
             eval_return=ret,
             train_success=p.wins / p.played if p.played else None,
-            critic_loss=p.critic_loss / rounds if rounds else None,
-            actor_loss=p.actor_loss / rounds if rounds else None,
+            critic_loss=p.critic_loss / n if n else None,
+            actor_loss=p.actor_loss / n if n else None,
+            q_mean=p.q_mean / n if n else None,
             updates=p.updates,
         )
-        p.wins = p.played = p.rounds = 0
-        p.critic_loss = p.actor_loss = 0.0
+        p.wins = p.played = p.logged = 0
+        p.critic_loss = p.actor_loss = p.q_mean = 0.0
         return success
 
     if ctx.resume is not None:
@@ -335,7 +499,7 @@ def train(ctx: RunContext) -> dict[str, Any]:
         p = Progress()
         success = point()  # episode 0: the untrained policy
     while p.episodes < ctx.budget:
-        train_episode(learner, config, p)
+        train_episode(train_env, learner, ctx.spec.seed, p)
         ctx.tick(p.episodes)
         if p.episodes % ctx.eval_every == 0 or p.episodes == ctx.budget:
             success = point()
@@ -343,20 +507,20 @@ def train(ctx: RunContext) -> dict[str, Any]:
     if success is None:  # resumed from the last checkpoint: nothing left to train
         success = float(ctx.metrics.rows[-1]["success_rate"])
     env.close()
-    model.env.close()
+    train_env.close()
     return {"episodes": p.episodes, "env_steps": p.env_steps, "success_rate": success, "updates": p.updates}
 
 
 DDPG_HER = Algorithm(
     name="ddpg-her",
-    envs={fetch.FAMILY: ("sparse", "dense")},
+    envs={family: tuple(ids) for family, ids in fetch.GOAL_ENV_IDS.items()},
     config=DDPGHERConfig,
     train=train,
     budget_units=("episodes",),
     default_budget=20000,  # the thesis's e2e budget
     default_eval_every=100,
     default_eval_episodes=100,
-    description="end-to-end RL from the env's reward: DDPG with hindsight experience replay (SB3, future, k=4)",
+    description="end-to-end RL from the env's reward: DDPG with hindsight experience replay, as openai/baselines ran it (future, k=4)",
     validate=validate,
     resumable=True,
 )

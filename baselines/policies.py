@@ -17,6 +17,7 @@ from harness.envs import classic, fetch, mario
 from harness.plugin import Algorithm, RunContext, eval_seed
 
 FETCH = {fetch.FAMILY: ("sparse", "dense")}
+GOAL_TASKS = {family: tuple(ids) for family, ids in fetch.GOAL_ENV_IDS.items() if family != fetch.FAMILY}  # FetchReach, FetchPush
 MARIO = {mario.FAMILY: mario.REWARDS}
 CLASSIC = {family: spec.rewards for family, spec in classic.SPECS.items()}
 
@@ -31,7 +32,7 @@ def play(ctx: RunContext, controller: fetch.Controller) -> dict:
 
     Each metrics row holds the running success rate and mean return over the episodes so far.
     """
-    env = fetch.make_env(ctx.spec.reward)
+    env = fetch.make_goal_env(ctx.spec.env, ctx.spec.reward)
     unit, budget = ctx.spec.budget[0], ctx.budget
     every = ctx.spec.eval_every or budget
     episodes = steps = successes = 0
@@ -120,6 +121,6 @@ EXPERT = _reference("expert", lambda ctx: fetch.expert(), "the thesis author's s
 RANDOM = _reference(
     "random",
     lambda ctx: fetch.RandomController(np.random.default_rng(ctx.spec.seed)),
-    "uniform random actions (Fetch: in [-1, 1]; Mario: one of the 7 button sets; CartPole, MountainCar: one of theirs)",
-    envs={**FETCH, **MARIO, **CLASSIC},
+    "uniform random actions (any Fetch task: in [-1, 1]; Mario: one of the 7 button sets; CartPole, MountainCar: one of theirs)",
+    envs={**FETCH, **GOAL_TASKS, **MARIO, **CLASSIC},
 )

@@ -194,11 +194,15 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
         where = "no runs" if not runs else f"no runs of experiment {exp.name} (its {len(runs)} runs belong to other experiments or budgets)"
         raise InputError(f"results folder {root} holds {where}")
     by_key = {(r.cell, r.spec["seed"]): r for r in found}
-    n_seeds = max(exp.profiles[name].seeds or exp.seeds, 1 + max(r.spec["seed"] for r in found))  # the profile's seeds
+    prof = exp.profiles[name]
+    n_seeds = max(prof.seeds or exp.seeds, 1 + max(r.spec["seed"] for r in found))  # the profile's seeds
     complete: list[Run] = []
     for template, resolved in expected:
         cell = (template.label, template.env, template.reward)
-        for seed in range(n_seeds):
+        cell_seeds = n_seeds
+        if template.algorithm in prof.algorithm_seeds:  # an algorithm with seeds of its own in this profile
+            cell_seeds = max([prof.algorithm_seeds[template.algorithm]] + [1 + s for c, s in by_key if c == cell])
+        for seed in range(cell_seeds):
             if (cell, seed) in by_key:
                 complete.append(by_key[(cell, seed)])
                 continue

@@ -176,6 +176,8 @@ class Profile:
     # Reported on its own under this name (tables/NAME, figures/NAME, a REPORT.md section of its own)
     # instead of in the experiment's section; empty: the experiment's section (the profile with most runs).
     report: str = ""
+    # Seeds of some algorithms, under the profile's (a costly algorithm may run fewer); `--seeds` overrides both.
+    algorithm_seeds: dict[str, int] = field(default_factory=dict)
 
     def includes(self, algorithm: str, env: str, reward: str) -> bool:
         return not self.cells or f"{algorithm}/{env}" in self.cells or f"{algorithm}/{env}/{reward}" in self.cells
@@ -214,6 +216,10 @@ class Experiment:
     source: str
     tolerances: Tolerances = field(default_factory=Tolerances)
     claims: str = ""  # judge it on this experiment's claims in baselines/thesis.toml (default: its own name's)
+    # Claims of its own (harness.claims validates them like baselines/thesis.toml's): `[[claims]]` tables
+    # in the file, and/or `claims_file`, a claims file beside it (its path resolved here).
+    own_claims: tuple[dict[str, Any], ...] = ()
+    claims_file: str = ""
 
     def report_name(self, profile: str) -> str:
         """The folder (under tables/ and figures/) and REPORT.md heading of a profile's report."""
@@ -247,10 +253,11 @@ class Experiment:
             for label, algorithm, variant, overrides in grid.labelled():
                 settings = _merge(prof.settings, prof.algorithms.get(algorithm, {}))
                 config = {**settings.pop("config"), **overrides}
+                cell_seeds = n_seeds if seeds is not None else min(prof.algorithm_seeds.get(algorithm, n_seeds), MAX_SEEDS)
                 for reward in grid.rewards:
                     if not prof.includes(label, grid.env, reward):
                         continue
-                    for seed in range(n_seeds):
+                    for seed in range(cell_seeds):
                         specs.append(RunSpec(algorithm, grid.env, reward, seed, config=config, variant=variant, **settings))
         return specs
 
@@ -326,7 +333,7 @@ def parse_experiment(text: str, source: str) -> Experiment:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"experiment file {source} is not valid TOML ({exc})") from None
     where = f"experiment file {source}"
-    allowed = {"name", "description", "grid", "seeds", "default_profile", "profiles", "tolerances", "claims"}
+    allowed = {"name", "description", "grid", "seeds", "default_profile", "profiles", "tolerances", "claims", "claims_file"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise InputError(f"unknown key {unknown[0]!r} in {where}; allowed: {', '.join(sorted(allowed))}")
@@ -362,10 +369,14 @@ def parse_experiment(text: str, source: str) -> Experiment:
         p = dict(_table(p, f"profile {pname} of {where}"))
         description = p.pop("description", "")
         n_seeds = positive(f"seeds in profile {pname} of {where}", p.pop("seeds")) if "seeds" in p else None
-        per_algo = {
-            a: _run_settings(s, f"profile {pname}.algorithms.{a}")
+        per_algo_raw = {
+            a: dict(_table(s, f"profile {pname}.algorithms.{a}"))
             for a, s in _table(p.pop("algorithms", {}), f"profile {pname}.algorithms").items()
         }
+        algo_seeds = {
+            a: positive(f"seeds of {a} in profile {pname} of {where}", s.pop("seeds")) for a, s in per_algo_raw.items() if "seeds" in s
+        }
+        per_algo = {a: _run_settings(s, f"profile {pname}.algorithms.{a}") for a, s in per_algo_raw.items()}
         if stray := sorted(set(per_algo) - named):
             raise InputError(f"profile {pname} of {where} sets {stray[0]!r}, which is in no grid")
         only = _strings(p.pop("cells"), f"cells of profile {pname} of {where}") if "cells" in p else ()
@@ -380,7 +391,7 @@ def parse_experiment(text: str, source: str) -> Experiment:
                 f"report of profile {pname} of {where} must be a name of lower-case letters, digits and '-' other than the experiment's"
             )
         settings = _run_settings(p, f"profile {pname} of {where}")
-        profiles[pname] = Profile(str(description), settings, per_algo, n_seeds, only, report)
+        profiles[pname] = Profile(str(description), settings, per_algo, n_seeds, only, report, algo_seeds)
     if not profiles:
         raise InputError(f"{where} defines no profiles")
     default = data.get("default_profile", "quick" if "quick" in profiles else next(iter(profiles)))
@@ -388,10 +399,21 @@ def parse_experiment(text: str, source: str) -> Experiment:
         raise InputError(f"default_profile {default!r} of {where} is not one of its profiles")
     seeds = positive(f"seeds in {where}", data.get("seeds", 1))
     tolerances = _tolerances(data.get("tolerances", {}), where)
-    claims = str(data.get("claims", ""))
+    raw_claims = data.get("claims", "")
+    own: tuple[dict[str, Any], ...] = ()
+    if isinstance(raw_claims, list):  # [[claims]] of its own
+        own, raw_claims = tuple(_table(c, f"claim {i + 1} of {where}") for i, c in enumerate(raw_claims)), ""
+    elif not isinstance(raw_claims, str):
+        raise InputError(f"claims of {where} must be a built-in experiment's name or [[claims]] tables")
+    claims_file = data.get("claims_file", "")
+    if not isinstance(claims_file, str):
+        raise InputError(f"claims_file of {where} must be a path (relative to the experiment file)")
+    if claims_file:
+        claims_file = str(Path(source).parent / claims_file)
     return Experiment(
-        str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source, tolerances, claims
-    )
+        str(data["name"]), str(data.get("description", "")), tuple(grids), seeds, default, profiles, source, tolerances,
+        raw_claims, own, claims_file,
+    )  # fmt: skip
 
 
 def load_experiment(name_or_path: str) -> Experiment:

@@ -51,6 +51,20 @@ FAMILIES: dict[str, EnvFamily] = {
             ("episodes", 20_000),  # e2e BC, Fig. 12
         ),
         EnvFamily(
+            "fetch-reach",
+            ("sparse",),
+            "Gymnasium-Robotics FetchReach-v4: the gripper to a goal point, sparse -1 / 0 reward, 50 steps",
+            (Metric("success_rate", "fraction of evaluation episodes with the gripper within 5 cm of the goal at their end"),),
+            "episodes",
+        ),
+        EnvFamily(
+            "fetch-push",
+            ("sparse",),
+            "Gymnasium-Robotics FetchPush-v4: the block pushed to a goal on the table, gripper closed, sparse -1 / 0, 50 steps",
+            (Metric("success_rate", "fraction of evaluation episodes with the block within 5 cm of the goal at their end"),),
+            "episodes",
+        ),
+        EnvFamily(
             "mario-1-1",
             ("dense", "sparse", "none"),
             "Super Mario Bros 1-1 on the NES emulator (gymnasium-mariobros), 7 actions, skip 4, 84x84 grey x4, one life",

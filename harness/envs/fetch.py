@@ -1,4 +1,5 @@
-"""FetchPickAndPlace adapter: env construction, policy input, phases and the scripted expert.
+"""Fetch adapter: FetchPickAndPlace's env construction, policy input, phases and the scripted expert;
+FetchReach and FetchPush (goal-conditioned tasks for `ddpg-her`'s cheap proof) beside it.
 
 The phase detector and the scripted motions live here, in one implementation, because the expert,
 the learned behaviours' labels and the reactive schedules' phase switching must agree exactly
@@ -21,8 +22,11 @@ from harness.envs import fetch_utils
 
 FAMILY = "fetch-pick-place"
 ENV_IDS = {"sparse": "FetchPickAndPlace-v4", "dense": "FetchPickAndPlaceDense-v4"}
+# Every Fetch family: reward setting -> Gymnasium-Robotics env id (all 50-step goal envs, 4-d actions).
+GOAL_ENV_IDS = {FAMILY: ENV_IDS, "fetch-reach": {"sparse": "FetchReach-v4"}, "fetch-push": {"sparse": "FetchPush-v4"}}
 EPISODE_STEPS = 50
 OBS_DIM = 28  # observation (25) + desired_goal (3)
+OBJECT_OBS_DIM = 25  # `observation` of a Fetch env with a block (PickAndPlace, Push); FetchReach's has 10
 ACTION_DIM = 4  # dx, dy, dz, gripper
 
 # Thresholds (metres) and gain of the author's controller.
@@ -58,6 +62,15 @@ def make_env(reward: str) -> gym.Env:
     env = gym.make(ENV_IDS[reward], max_episode_steps=EPISODE_STEPS)
     fetch_utils.install(env)
     return env
+
+
+def make_goal_env(family: str, reward: str) -> gym.Env:
+    """A Fetch family's env (`GOAL_ENV_IDS`): FetchPickAndPlace as `make_env`; FetchReach and FetchPush
+    as Gymnasium-Robotics ships them (the lean step expects pick-and-place's free gripper and object)."""
+    if family == FAMILY:
+        return make_env(reward)
+    _register()
+    return gym.make(GOAL_ENV_IDS[family][reward], max_episode_steps=EPISODE_STEPS)
 
 
 def policy_input(obs: dict) -> np.ndarray:
@@ -191,13 +204,14 @@ def rollout(env: gym.Env, controller: Controller, seed: int, record: Any = None)
     recording = record is not None and record.active
     if recording:
         record_scene(env, record)
-        tracker = PhaseTracker()  # the phase detector the controllers use, run beside them
+        # the phase detector the controllers use, run beside them, where there is a block (not FetchReach)
+        tracker = PhaseTracker() if obs["observation"].shape[0] == OBJECT_OBS_DIM else None
     ret, steps, done = 0.0, 0, False
     info: dict[str, Any] = {}
     while not done:
         action = controller.act(obs)
         if recording:
-            record_state(record, tracker.update(obs), obs, action)
+            record_state(record, tracker.update(obs) if tracker else None, obs, action)
         obs, reward, terminated, truncated, info = env.step(action)
         ret += float(reward)
         steps += 1
@@ -226,11 +240,14 @@ def record_scene(env: gym.Env, record: Any) -> None:
     record.static("world/table", box)
 
 
-def record_state(record: Any, phase: Phase, obs: dict, action: np.ndarray) -> None:
-    """One step as seen before acting: gripper, block, goal, the active behaviour and the action."""
+def record_state(record: Any, phase: Phase | None, obs: dict, action: np.ndarray) -> None:
+    """One step as seen before acting: gripper, block, goal, the active behaviour and the action
+    (no block and no behaviour where `phase` is None: FetchReach has no object)."""
     o = obs["observation"]
     record.point3d("gripper", o[0:3], radius=0.015)
-    record.point3d("block", o[3:6], radius=0.025)
+    if phase is not None:
+        record.point3d("block", o[3:6], radius=0.025)
     record.point3d("goal", obs["desired_goal"], radius=0.02, path=False)
-    record.state("behaviour", phase.name.lower())
+    if phase is not None:
+        record.state("behaviour", phase.name.lower())
     record.scalars("action", action, names=ACTION_NAMES)

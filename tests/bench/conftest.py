@@ -33,7 +33,7 @@ RATIOS = [
     ("BC training loop, bc-e2e (update every step) / raw", "bc-e2e_train", "fetch_raw_physics", ">= 0.6"),
     ("BC training loop, bc-separate approach stage / raw", "bc-separate_train", "fetch_raw_physics", ">= 0.6"),
     # issue 22 set no goal: the HER paper's schedule (40 updates of 256 per 2 episodes) is mostly network updates
-    ("ddpg-her training loop (SB3 DDPG + HER, 40 updates per 2 episodes) / raw", "ddpg-her_train", "fetch_raw_physics", ""),
+    ("ddpg-her training loop (DDPG + HER as baselines, 40 updates per 2 episodes) / raw", "ddpg-her_train", "fetch_raw_physics", ""),
     ("Fetch sweep (runs/s), 2 local workers / 1", "sweep_local_2", "sweep_local_1", ">= 1.8"),
     ("Fetch sweep (runs/s), 2 Ray workers / 1", "sweep_ray_2", "sweep_ray_1", ""),
     # the speed issue's Ray goal: Ray's start and stop (a few seconds a sweep) weigh heavily beside 6 runs of ~6 s
