@@ -138,9 +138,9 @@ class ExperimentRuns:
     matched_by: str  # "run id" (plugins installed: exact) or "settings" (some plugin missing here)
     cells: list[tuple[str, str, str]]
 
-    def find_cell(self, algorithm: str, reward: str) -> list[Run]:
-        """The runs of the given algorithm and reward setting (any env), in run order."""
-        return [r for r in self.runs if r.cell[0] == algorithm and r.cell[2] == reward]
+    def find_cell(self, algorithm: str, reward: str, env: str = "") -> list[Run]:
+        """The runs of the given algorithm and reward setting (on `env`, or any env where it is ''), in run order."""
+        return [r for r in self.runs if r.cell[0] == algorithm and r.cell[2] == reward and env in ("", r.cell[1])]
 
 
 def _expected(exp: Experiment, profile: str, reg: registry_mod.Registry) -> list[tuple[RunSpec, RunSpec | None]]:

@@ -193,3 +193,14 @@ def test_sb3_like_settings_stay_reachable(tmp_path):
 def test_bad_config_is_one_sentence(config, message):
     with pytest.raises(InputError, match=re.escape(message)):
         spec(**config)
+
+
+@pytest.mark.slow
+def test_it_learns_fetch_reach_on_a_seed_outside_the_committed_store(tmp_path):
+    """her-lite's FetchReach claim, on a seed the committed store does not hold (its runs are seeds 0-4): at
+    the quick profile's settings, 90% of 50 evaluation episodes within its 200 episodes (about 2 min)."""
+    reach = resolve(RunSpec("ddpg-her", "fetch-reach", "sparse", seed=7, episodes=200, eval_every=10, eval_episodes=50), registry.load())[0]
+    out = runner.execute(reach, str(tmp_path))
+    assert out.status == "done", out.error
+    best = max(float(r["success_rate"]) for r in rows(tmp_path, out.run_id))
+    assert best >= 0.9 and out.summary["success_rate"] >= 0.9

@@ -115,6 +115,15 @@ def test_experiment_grid_expands_with_profile_overrides(reg):
         resolve(r, reg)
 
 
+def test_an_algorithm_may_run_seeds_of_its_own_in_a_profile(reg):
+    exp = parse_experiment(GOOD.replace('episodes = 2\nconfig = {tag = "f"}', 'episodes = 2\nseeds = 1\nconfig = {tag = "f"}'), "t.toml")
+    assert [(r.algorithm, r.seed) for r in exp.runs()] == [("counter", 0), ("counter", 1), ("flaky", 0), ("flaky", 0)]
+    assert len(exp.runs(seeds=3)) == 9  # --seeds sets every algorithm's
+    assert [r.seed for r in load_experiment("fig12").runs("thesis") if r.algorithm == "ddpg-her"] == [0, 1, 2]
+    with pytest.raises(InputError, match="seeds of flaky in profile quick of experiment file t.toml must be positive"):
+        parse_experiment(GOOD.replace('episodes = 2\nconfig = {tag = "f"}', 'episodes = 2\nseeds = 0\nconfig = {tag = "f"}'), "t.toml")
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -135,7 +144,7 @@ def test_malformed_experiments_are_refused(text, message):
 def test_unknown_profile_and_experiment():
     with pytest.raises(InputError, match="has no profile 'huge'"):
         load_experiment("references").runs("huge")
-    known = "cortex, e2e-ablation, fig11, fig11-lite, fig12, references"
+    known = "cortex, e2e-ablation, fig11, fig11-lite, fig12, her-lite, references"
     with pytest.raises(InputError, match=f"unknown experiment 'fig99'; known experiments: {known}"):
         load_experiment("fig99")
 
