@@ -185,15 +185,12 @@ class EpisodeBuffer:
             getattr(self, k)[i] = episode[k]
         self.n = min(self.n + 1, self.size)
 
-    def sample(
-        self, rng: np.random.Generator, n: int, future_p: float, strategy: str, episodes: slice | None = None
-    ) -> dict[str, np.ndarray]:
+    def sample(self, rng: np.random.Generator, n: int, future_p: float, strategy: str) -> dict[str, np.ndarray]:
         """`n` transitions (baselines' `_sample_her_transitions`): episode and time uniform, the goal
         replaced with probability `future_p` by the achieved goal of instant t' in [t + 1, T] ("future"),
-        T ("final") or [1, T] ("episode"). `episodes` limits the draw to some stored episodes."""
-        first, last = (episodes.start, episodes.stop) if episodes is not None else (0, self.n)
+        T ("final") or [1, T] ("episode")."""
         T = self.steps
-        ep = rng.integers(first, last, n)
+        ep = rng.integers(0, self.n, n)
         t = rng.integers(T, size=n)
         g = self.g[ep, t]
         her = rng.uniform(size=n) < future_p

@@ -37,7 +37,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from algorithms import a3c
-from harness.envs import mario
+from harness.envs import classic, mario
 from harness.plugin import Algorithm, InputError, RunContext
 
 
@@ -132,6 +132,13 @@ def check_config(config: ICMConfig) -> None:
         raise InputError("beta must lie in [0, 1], policy_weight above 0 and eta at least 0")
 
 
+# Per family, over A3C's small-env defaults: on frozen-lake the intrinsic reward scale of the published
+# positive control (Ray RLlib's rllib/examples/curiosity/intrinsic_curiosity_model_based_curiosity.py:
+# eta 0.05, beta 0.2 as ours; its separate ICM learning rate, 5e-4, has no counterpart here, where one
+# optimiser trains policy and ICM). Taken as published, not tuned on any seed.
+ENV_CONFIG = {**a3c.ENV_CONFIG, classic.FROZEN_LAKE: {**a3c.ENV_CONFIG[classic.FROZEN_LAKE], "eta": 0.05}}
+
+
 def train(ctx: RunContext) -> dict[str, Any]:
     bonus = functools.partial(make, ctx.config, ctx.spec.reward, ctx.spec.env)
     return a3c.train_with(ctx, a3c.problem(ctx, bonus))
@@ -146,9 +153,9 @@ A3C_ICM = Algorithm(
     default_budget=a3c.A3C.default_budget,
     default_eval_every=a3c.A3C.default_eval_every,
     default_eval_episodes=a3c.A3C.default_eval_episodes,
-    description="A3C with the intrinsic curiosity module (Pathak et al. 2017) on Super Mario Bros 1-1, CartPole, MountainCar",
+    description="A3C with the intrinsic curiosity module (Pathak et al. 2017) on Super Mario Bros 1-1, CartPole, MountainCar, FrozenLake",
     validate=check_config,
-    env_config=a3c.ENV_CONFIG,
+    env_config=ENV_CONFIG,
     resumable=True,
     resume_exact=False,
 )

@@ -26,7 +26,7 @@ def blueprint(env: str, slots: int, states: tuple[str, ...] = ("behaviour",)) ->
     )
     if slots == 0:
         scene: Any = rrb.TextLogView(name="stages", origin="/metrics")
-    elif env == "fetch-pick-place":
+    elif env.startswith("fetch-"):  # every Fetch family (FetchReach has no block and no behaviour)
         scene = rrb.Vertical(
             rrb.Spatial3DView(name="gripper, block and goal", origin="/world"),
             rrb.Horizontal(

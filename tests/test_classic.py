@@ -3,6 +3,7 @@ could drift from them, the env families, and a learning test that fails when the
 
 from __future__ import annotations
 
+import csv
 import json
 
 import pytest
@@ -107,3 +108,40 @@ def test_a3c_learns_cartpole(tmp_path):
     s = _summary(tmp_path, "a3c", "--env", "cartpole", "--seed", "1", "--steps", str(LEARN_STEPS), "--eval-every", str(LEARN_STEPS),
                  "--eval-episodes", "10", "--set", "workers=1")  # fmt: skip
     assert s["return_mean"] >= LEARN_RETURN, s
+
+
+def test_frozen_lake_is_the_shortest_path_only(tmp_path):
+    """The curiosity control's env: 22 steps, one-hot cells, +1 only at the goal; random all but never gets there."""
+    env = classic.make_env("frozen-lake", "sparse")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (144,) and obs[0] == 1.0 and obs.sum() == 1.0
+    total, steps = 0.0, 0
+    for action in [2, 1] * 11:  # right, down, ... : a shortest path
+        obs, reward, terminated, truncated, info = env.step(action)
+        total, steps = total + float(reward), steps + 1
+    assert (total, terminated, info["success"], steps, int(obs.argmax())) == (1.0, True, True, 22, 143)
+    env.reset(seed=0)
+    for _ in range(22):  # one wasted move (up, into the wall) and the goal is out of reach
+        obs, reward, terminated, truncated, info = env.step(3 if _ == 0 else 2)
+    assert truncated and not info["success"] and reward == 0.0
+    none = classic.make_env("frozen-lake", "none")
+    none.reset(seed=0)
+    assert sum(float(none.step(a)[1]) for a in [2, 1] * 11) == 0.0  # `none`: no reward, even at the goal
+    rand = _summary(tmp_path, "random", "--env", "frozen-lake", "--episodes", "50")
+    assert rand["success_rate"] == 0.0 and rand["env_steps"] == 50 * 22
+
+
+def test_a3c_icm_on_frozen_lake_is_deterministic_with_one_worker(tmp_path):
+    args = ("a3c-icm", "--env", "frozen-lake", "--seed", "3", "--steps", "1000", "--eval-every", "500", "--eval-episodes", "2",
+            "--set", "workers=1")  # fmt: skip
+    a, b = _summary(tmp_path / "a", *args), _summary(tmp_path / "b", *args)
+    rows = [
+        [
+            {k: v for k, v in r.items() if k != "wall_s"}
+            for r in csv.DictReader(open(next((tmp_path / d / "runs").iterdir()) / "metrics.csv"))
+        ]
+        for d in "ab"
+    ]
+    assert rows[0] == rows[1] and len(rows[0]) == 3 and a["success_rate"] == b["success_rate"]
+    spec = json.loads((next((tmp_path / "a" / "runs").iterdir()) / "spec.json").read_text())
+    assert spec["spec"]["config"]["eta"] == 0.05 and spec["spec"]["config"]["entropy_coef"] == a3c.CLASSIC["entropy_coef"]  # the control's eta

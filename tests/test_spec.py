@@ -144,7 +144,7 @@ def test_malformed_experiments_are_refused(text, message):
 def test_unknown_profile_and_experiment():
     with pytest.raises(InputError, match="has no profile 'huge'"):
         load_experiment("references").runs("huge")
-    known = "cortex, e2e-ablation, fig11, fig11-lite, fig12, her-lite, references"
+    known = "cortex, curiosity-control, e2e-ablation, fig11, fig11-lite, fig12, her-lite, references"
     with pytest.raises(InputError, match=f"unknown experiment 'fig99'; known experiments: {known}"):
         load_experiment("fig99")
 

@@ -93,6 +93,13 @@ FAMILIES: dict[str, EnvFamily] = {
             (Metric("success_rate", "fraction of evaluation episodes that reached the flag"),),
             "env_steps",
         ),
+        EnvFamily(
+            "frozen-lake",
+            ("sparse", "none"),
+            "Gymnasium FrozenLake-v1, 12x12 ice without holes, not slippery, 22 steps (the shortest path), one-hot cell, +1 at the goal",
+            (Metric("success_rate", "fraction of evaluation episodes that reached the goal"),),
+            "env_steps",
+        ),
     )
 }
 

@@ -1,6 +1,6 @@
-"""Gymnasium's classic-control CartPole-v1 and MountainCar-v0: two cheap real env families on which the
-A3C plugins show in minutes that they learn (experiment fig11-lite; docs/design.md, "Small-env
-protocol (fig11-lite)").
+"""Gymnasium's CartPole-v1, MountainCar-v0 and FrozenLake-v1: cheap real env families on which the A3C
+plugins show in minutes that they learn (experiment fig11-lite; docs/design.md, "Small-env protocol
+(fig11-lite)"), and where curiosity has a positive control (experiment curiosity-control).
 
 - `cartpole`: reward `dense`, the env's own (+1 per step the pole stays up); an episode ends when the
   pole falls (terminated) or after 500 steps (truncated). Figures: `return_mean` and `progress_mean`
@@ -9,6 +9,11 @@ protocol (fig11-lite)").
   always); an episode ends at the flag (terminated) or after 200 steps (truncated). Figure:
   `success_rate`, the fraction of episodes that reached the flag. Observations are scaled from the
   env's bounds to [-1, 1] (harness choice: the raw velocity spans only +-0.07).
+- `frozen-lake`: FrozenLake-v1 on a 12 x 12 map of ice only (start top left, goal bottom right, no
+  holes), `is_slippery=False`, 22 steps, exactly the shortest path: only 22 right-or-down moves in some
+  order reach the goal (a uniformly random policy: C(22, 11) / 4^22 = 4e-8 an episode). Reward `sparse`
+  (the env's own +1 at the goal) or `none`; observation the one-hot cell (144). Figure: `success_rate`.
+  The control Ray RLlib's curiosity example uses (rllib/examples/curiosity/).
 
 Every episode's `info` carries `success` (CartPole: it lasted all 500 steps; MountainCar: the flag).
 """
@@ -21,7 +26,10 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-CARTPOLE, MOUNTAIN_CAR = "cartpole", "mountain-car"
+CARTPOLE, MOUNTAIN_CAR, FROZEN_LAKE = "cartpole", "mountain-car", "frozen-lake"
+LAKE_SIZE = 12  # the map's side
+LAKE_STEPS = 2 * (LAKE_SIZE - 1)  # the time limit: the shortest path from start to goal
+LAKE_MAP = ["S" + "F" * (LAKE_SIZE - 1)] + ["F" * LAKE_SIZE] * (LAKE_SIZE - 2) + ["F" * (LAKE_SIZE - 1) + "G"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +47,7 @@ class Spec:
 SPECS = {
     CARTPOLE: Spec("CartPole-v1", ("dense",), obs_dim=4, n_actions=2, max_steps=500, scaled=False),
     MOUNTAIN_CAR: Spec("MountainCar-v0", ("sparse", "none"), obs_dim=2, n_actions=3, max_steps=200, scaled=True),
+    FROZEN_LAKE: Spec("FrozenLake-v1", ("sparse", "none"), obs_dim=LAKE_SIZE**2, n_actions=4, max_steps=LAKE_STEPS, scaled=False),
 }
 
 
@@ -68,6 +77,22 @@ class FlagReward(gym.Wrapper):
         return obs, float(self.pay and terminated), terminated, truncated, info
 
 
+class OneHot(gym.ObservationWrapper):
+    """A discrete cell as its one-hot float32 vector."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        space = env.observation_space
+        assert isinstance(space, gym.spaces.Discrete)
+        self.n = int(space.n)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (self.n,), np.float32)
+
+    def observation(self, observation: Any) -> np.ndarray:
+        out = np.zeros(self.n, np.float32)
+        out[int(observation)] = 1.0
+        return out
+
+
 class Scaled(gym.ObservationWrapper):
     """Observations mapped from the env's bounds to [-1, 1], as float32."""
 
@@ -88,9 +113,13 @@ def make_env(family: str, reward: str) -> gym.Env:
     spec = SPECS[family]
     if reward not in spec.rewards:
         raise ValueError(f"{family} has no reward setting {reward!r} (it has {', '.join(spec.rewards)})")
-    env = gym.make(spec.env_id)
-    env = Outcome(env, success_is_termination=family == MOUNTAIN_CAR)
-    if family == MOUNTAIN_CAR:
+    if family == FROZEN_LAKE:
+        env = OneHot(gym.make(spec.env_id, desc=LAKE_MAP, is_slippery=False, max_episode_steps=spec.max_steps))
+    else:
+        env = gym.make(spec.env_id)
+    # MountainCar and FrozenLake end (terminate) only at their goal: there are no holes on this lake
+    env = Outcome(env, success_is_termination=family in (MOUNTAIN_CAR, FROZEN_LAKE))
+    if family in (MOUNTAIN_CAR, FROZEN_LAKE):
         env = FlagReward(env, pay=reward == "sparse")
     return Scaled(env) if spec.scaled else env
 
