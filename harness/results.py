@@ -209,7 +209,10 @@ def experiment_runs(root: Path, exp: Experiment, profile: str | None = None, run
             base = resolved.to_dict() if resolved else template.to_dict()
             spec = {**base, "seed": seed}
             rid = run_id(RunSpec(**spec)) if resolved else f"{cell_prefix(template.algorithm, template.env, template.reward)}{seed}_?"
-            complete.append(Run(rid, spec, "missing", variant=template.variant))
+            # A folder of the run without a spec.json to match it by (deleted under its run): damaged, not missing.
+            problem = Store(root).verify(rid)[1] if resolved else None
+            status = "damaged" if problem else "missing"
+            complete.append(Run(rid, spec, status, error=problem or "", variant=template.variant))
     matched_by = "run id" if all(res is not None for _, res in expected) else "settings"
     cells = list(dict.fromkeys((t.label, t.env, t.reward) for t, _ in expected))
     return ExperimentRuns(exp, name, complete, matched_by, cells)

@@ -29,7 +29,7 @@ from harness.provenance import git_environment, provenance
 from harness.resolve import dependencies, needs, resolve_config
 from harness.spec import RunSpec, run_id
 from harness.store import CHECKPOINT, CHECKSUMS, METRICS, PROGRESS, REBUILT, Store
-from harness.telemetry import MetricsLog, NonFinite, Recording, RecordOptions
+from harness.telemetry import MetricsLog, NonFinite, Recording, RecordingError, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
 EXECUTORS = ("local", "ray")
@@ -120,23 +120,31 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
         bad = [k for k, v in figures.items() if isinstance(v, float) and not math.isfinite(v)]
         if bad:
             raise NonFinite(f"its final figures are not finite ({', '.join(f'{k}={figures[k]}' for k in bad)})")
+    except RecordingError as exc:  # its message is the one sentence
+        error, trace = str(exc), traceback.format_exc()
     except Exception as exc:
         error, trace = f"{type(exc).__name__}: {exc}", traceback.format_exc()
     finally:
         if recording is not None:  # also after an exception: the recording up to the crash, with its footer
             try:
                 recording.close()
-            except (OSError, RuntimeError) as exc:  # e.g. a full disk: a run whose recording is broken is not complete
+            except RecordingError as exc:  # e.g. a full disk: a run whose recording is broken is not complete
+                error = error or str(exc)
+            except (OSError, RuntimeError) as exc:
                 error = error or f"its recording could not be written ({type(exc).__name__}: {exc})"
+    if not error:
+        base = {"run_id": rid, "algorithm": spec.algorithm, "env": spec.env, "reward": spec.reward, "seed": spec.seed}
+        try:
+            store.finish(rid, {**base, **figures, "wall_s": metrics.elapsed()})
+        except OSError as exc:
+            error = f"its summary could not be written ({exc.strerror or exc})"
+    error = (store.gone(rid) or error) if error else ""  # a folder deleted under the run says so, whatever failed first
     if error:
         try:
             store.fail(rid, error, trace)
         except OSError:  # the store cannot take even the failure record: the folder stays unfinished, redone next time
             notes.append("its failure could not be recorded in the store")
         return Outcome(rid, spec, "failed", error=error, notes=tuple(notes))
-    base = {"run_id": rid, "algorithm": spec.algorithm, "env": spec.env, "reward": spec.reward, "seed": spec.seed}
-    summary = {**base, **figures, "wall_s": metrics.elapsed()}
-    store.finish(rid, summary)
     return Outcome(rid, spec, "done", store.summary(rid), notes=tuple(notes))
 
 

@@ -2,12 +2,17 @@
 
 Every file is written through harness/atomic.py (a temporary name, then renamed into place), so a
 reader never sees half a file. `summary.json` is written last: a run folder without it is unfinished.
+A run is complete only when all its files agree (`Store.verify`): spec.json names the run and hashes
+to its id, summary.json and metrics.csv match their checksums, and each recording file kept has the
+size and SHA-256 summary.json recorded when the run ended. A run writes into the folder it began in
+only while that folder exists (`atomic.hold`): one deleted under it is never filled again.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import fcntl
 import hashlib
 import json
@@ -20,10 +25,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from harness import atomic
 from harness.atomic import TEMP_GLOB, atomic_write_json, read_json
 from harness.errors import InputError
+from harness.rrd import RECORDING_GLOB, footer_problem
+from harness.spec import RunSpec
+from harness.spec import run_id as spec_run_id
 
-CHECKSUMS = ("metrics_sha256", "summary_sha256")  # summary.json's checks of its files: never figures
+RECORDINGS = "recording_files"  # summary.json: {file name: {"bytes", "sha256"}} of each recording file at the run's end
+CHECKSUMS = ("metrics_sha256", "summary_sha256", RECORDINGS)  # summary.json's checks of its files: never figures
 SPEC, METRICS, SUMMARY, FAILED, CHECKPOINT = "spec.json", "metrics.csv", "summary.json", "failed.json", "checkpoint.pt"
 PROGRESS = "progress.json"  # how far a running run is (telemetry.ProgressFile); removed when it ends
 LOCK = ".rrlbench.lock"  # DIR/.rrlbench.lock: held (flock) by the one process that runs into the store
@@ -38,6 +48,74 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+_SHA_CACHE: dict[tuple[str, int, int, int], str] = {}  # (path, inode, size, mtime): a recording hashed once per process
+
+
+def _cached_sha256(path: Path, st: os.stat_result) -> str:
+    key = (str(path), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key not in _SHA_CACHE:
+        _SHA_CACHE[key] = file_sha256(path)
+    return _SHA_CACHE[key]
+
+
+def recording_record(folder: Path) -> dict[str, dict[str, Any]]:
+    """What summary.json records of the run's recording files: each one's size and SHA-256."""
+    out = {}
+    for path in sorted(folder.glob(RECORDING_GLOB)):
+        st = path.stat()
+        out[path.name] = {"bytes": st.st_size, "sha256": _cached_sha256(path, st)}
+    return out
+
+
+def recording_problem(folder: Path, summary: dict[str, Any]) -> str | None:
+    """Why the run's recording files cannot be trusted beside this summary, or None.
+
+    Each file summary.json lists must have its size and SHA-256; none kept at all is fine (a
+    committed store keeps no recordings). A run from before the record (no `recording_files`), or a
+    file it does not list, is checked for a whole RRD footer."""
+    recorded = summary.get(RECORDINGS)
+    present = {p.name: p for p in folder.glob(RECORDING_GLOB)}
+    if recorded is None:  # not recorded: a run made before summary.json had the record
+        listed: dict[str, Any] = {}
+    elif not isinstance(recorded, dict) or not all(isinstance(v, dict) for v in recorded.values()):
+        return f"summary.json's {RECORDINGS} is malformed"
+    else:
+        listed = recorded
+    if present and (lost := sorted(set(listed) - set(present))):
+        return f"{lost[0]} is missing (summary.json records it beside the recording files kept)"
+    for name, path in sorted(present.items()):
+        if name not in listed:
+            if problem := footer_problem(path):
+                return problem
+            continue
+        try:
+            st = path.stat()
+        except OSError:
+            return f"{name} is unreadable"
+        if st.st_size != listed[name].get("bytes"):
+            return f"{name} is truncated or changed ({st.st_size} bytes, summary.json recorded {listed[name].get('bytes')})"
+        if _cached_sha256(path, st) != listed[name].get("sha256"):
+            return f"{name} does not match the checksum in summary.json"
+    return None
+
+
+def spec_problem(folder: Path) -> str | None:
+    """Why spec.json does not describe the run in this folder, or None: it must be there, name the
+    folder's run id and hold the spec whose hash that id carries."""
+    doc = read_json(folder / SPEC)
+    if not isinstance(doc, dict) or not isinstance(doc.get("spec"), dict):
+        return "spec.json is missing or unreadable (its folder was deleted while the run was going?)"
+    if doc.get("run_id") != folder.name:
+        return "spec.json names another run"
+    try:
+        rid = spec_run_id(RunSpec(**doc["spec"]))
+    except (TypeError, ValueError, InputError):
+        return "spec.json's spec is malformed"
+    if rid != folder.name:
+        return "spec.json's spec does not give its run id (it was edited)"
+    return None
 
 
 def metrics_problem(path: Path, summary: dict[str, Any]) -> str | None:
@@ -144,7 +222,7 @@ class Store:
             return None, "summary.json is truncated, unreadable or names another run"
         if "summary_sha256" in data and data["summary_sha256"] != summary_sha256(data):  # runs made before it carry none
             return None, "summary.json does not match its own checksum (it was edited)"
-        problem = metrics_problem(folder / METRICS, data)
+        problem = spec_problem(folder) or metrics_problem(folder / METRICS, data) or recording_problem(folder, data)
         return (None, problem) if problem else (data, None)
 
     def summary(self, run_id: str) -> dict[str, Any] | None:
@@ -161,28 +239,47 @@ class Store:
         folder.mkdir(parents=True, exist_ok=True)
         stale = [folder / name for name in [FAILED, SUMMARY] + ([] if resume else [METRICS, CHECKPOINT])]
         if not resume:  # a resumed run adds a recording part; a run started afresh records afresh
-            stale += list(folder.glob("recording*.rrd"))
+            stale += list(folder.glob(RECORDING_GLOB))
         for path in stale + list(folder.glob(TEMP_GLOB)):
             path.unlink(missing_ok=True)
         if resume and isinstance(previous := read_json(folder / SPEC), dict):
             spec_doc = {**previous, "resumed": [*previous.get("resumed", []), spec_doc["provenance"]]}
         atomic_write_json(folder / SPEC, spec_doc)
+        atomic.hold(folder)  # from here on the run writes into this folder only while it exists
         return folder
 
+    def gone(self, run_id: str) -> str | None:
+        """Why a run begun in this process cannot go on writing its folder (deleted or replaced under
+        it), or None."""
+        if atomic.gone(self.run_dir(run_id)):
+            return "its run folder was deleted while it ran (nothing of it is kept; a rerun redoes it)"
+        return None
+
     def finish(self, run_id: str, summary: dict[str, Any]) -> None:
-        """Write summary.json (last, marking the run complete), with metrics.csv's checksum."""
+        """Write summary.json (last, marking the run complete), with the checksums of metrics.csv
+        and of each recording file; refused (OSError) where the folder is not the one the run began
+        in or spec.json does not describe the run."""
         folder = self.run_dir(run_id)
-        doc = {**summary, "metrics_sha256": file_sha256(folder / METRICS)}
+        problem = self.gone(run_id) or spec_problem(folder)
+        if problem:
+            raise atomic.FolderGone(errno.ENOENT, problem, str(folder))
+        doc = {**summary, "metrics_sha256": file_sha256(folder / METRICS), RECORDINGS: recording_record(folder)}
         atomic_write_json(folder / SUMMARY, {**doc, "summary_sha256": summary_sha256(doc)})
         (folder / PROGRESS).unlink(missing_ok=True)
+        atomic.release(folder)
 
     def failure(self, run_id: str) -> dict[str, Any] | None:
         """The error record of a run whose last attempt failed, if any."""
         return read_json(self.run_dir(run_id) / FAILED)
 
     def fail(self, run_id: str, error: str, trace: str) -> None:
-        atomic_write_json(self.run_dir(run_id) / FAILED, {"run_id": run_id, "error": error, "traceback": trace})
-        (self.run_dir(run_id) / PROGRESS).unlink(missing_ok=True)
+        """Record the failure (not into a folder deleted under its run: FolderGone, an OSError)."""
+        folder = self.run_dir(run_id)
+        try:
+            atomic_write_json(folder / FAILED, {"run_id": run_id, "error": error, "traceback": trace})
+            (folder / PROGRESS).unlink(missing_ok=True)
+        finally:
+            atomic.release(folder)
 
     def table_dir(self, experiment: str) -> Path:
         if not _SAFE_NAME.match(experiment):

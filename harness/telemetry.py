@@ -9,6 +9,9 @@ evaluation points a few rollouts that a plugin records step by step through `Rol
 Timelines: `episode` and `env_step` (training progress, on metrics and rollouts alike),
 `rollout_step` (the step within a rollout) and `rollout_frame` (every recorded rollout step of
 the run one after another, so that the viewer can play the sampled rollouts in order).
+
+No write to the recording blocks for ever: every flush is bounded (harness/rrd.py), and a recording
+that cannot be written fails the run with one sentence (`RecordingError`).
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ import numpy as np
 from harness.atomic import atomic_write_text
 from harness.blueprint import blueprint
 from harness.errors import InputError
+from harness.rrd import RECORDING, RecordingError, bounded_flush, finished_problem, recording_files, seal
+
+__all__ = ["RECORDING", "RecordingError", "recording_files"]  # re-exported: the recording's file names and its error
 
 LEADING = ("episode", "env_step", "wall_s")
 
@@ -75,8 +81,6 @@ class MetricsLog:
 
 
 # ---------------------------------------------------------------- options
-
-RECORDING = "recording.rrd"  # the first attempt's file; a resumed run adds recording-2.rrd, ...
 
 
 @dataclass(frozen=True)
@@ -307,40 +311,11 @@ class Rollout:
             self.recording.log_at(path, strip, {**self._times_now(), "rollout_step": 0, "rollout_frame": self.frame0})
         self.recording.frame = self.frame0 + self.t + 1  # the outcome sits at step t, after the last next()
         self.recording.open_rollout = None
+        self.recording.flush()  # a rollout's frames are the bulk of a recording: a full disk shows here first
         self.recording.busy_s += time.perf_counter() - start
 
 
 # ---------------------------------------------------------------- the run's recording
-
-
-def recording_files(run_dir: Path) -> list[Path]:
-    """A run's recording files in the order they were written (a resumed run adds parts)."""
-    parts = sorted(run_dir.glob("recording-*.rrd"), key=lambda p: int(p.stem.split("-")[1]) if p.stem.split("-")[1].isdigit() else 0)
-    return [p for p in [run_dir / RECORDING, *parts] if p.exists()]
-
-
-def seal(path: Path, application_id: str, recording_id: str) -> None:
-    """Give a killed attempt's recording the footer it never wrote (`rerun rrd verify` wants one):
-    its chunks, all readable up to the last flush, are rewritten to a new file that replaces it.
-    An unreadable file is left as it is."""
-    import os
-    import warnings
-
-    from rerun.chunk import RrdReader
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # rerun warns about the missing footer we are here to add
-        try:
-            RrdReader(path).store()  # needs the footer's manifest
-            return
-        except (ValueError, OSError, RuntimeError):
-            pass
-        tmp = path.with_name(f".{path.name}.sealing.tmp")
-        try:
-            RrdReader(path).stream().write_rrd(tmp, application_id=application_id, recording_id=recording_id)
-            os.replace(tmp, path)
-        except (ValueError, OSError, RuntimeError):
-            tmp.unlink(missing_ok=True)
 
 
 class Recording:
@@ -360,6 +335,7 @@ class Recording:
         self.frame = frame  # rollout_frame of the next recorded step; carried over by checkpoints
         self.static_paths: set[str] = set()
         self.open_rollout: Rollout | None = None
+        self.error = ""  # why the recording cannot be written, once a flush found it out
         existing = recording_files(run_dir)
         for part in existing:  # parts of earlier attempts of this run (it is resuming)
             seal(part, f"rrlbench-{env}", run_id)
@@ -395,8 +371,19 @@ class Recording:
                 self.log_at(f"metrics/{key}", rr.Scalars(float(value)), times)
             elif isinstance(value, str):
                 self.log_at(f"metrics/{key}", rr.TextLog(f"{key}: {value}"), times)
-        self.stream.flush()
+        self.flush()
         self.busy_s += time.perf_counter() - start
+
+    def flush(self) -> None:
+        """Wait until everything logged is in the file (bounded: harness/rrd.py); RecordingError where
+        it cannot be written, and from then on at every call (nothing more goes to the file)."""
+        if self.error:
+            raise RecordingError(self.error)
+        why = bounded_flush(self.stream, self.path.parent)
+        if why:
+            self.error, self.open_rollout = why, None
+            self.stream.memory_recording()  # the dead file sink's flush, disconnect, even its collection, would wait for ever
+            raise RecordingError(why)
 
     def rollout(self, slot: int, point: int, episode: int, env_step: int, note: str = "") -> Rollout | NullRollout:
         """A recorder for evaluation episode `slot` of evaluation point `point` (0-based), or the
@@ -409,10 +396,16 @@ class Recording:
         return self.open_rollout
 
     def close(self) -> None:
-        """Send what is left and write the file's footer (a run that raised ends here too)."""
+        """Send what is left and write the file's footer (a run that raised ends here too); then
+        check that the file is whole (harness/rrd.py): RecordingError if not."""
+        if self.error:
+            raise RecordingError(self.error)
         if self.open_rollout is not None:
             self.open_rollout.close()
         start = time.perf_counter()
-        self.stream.flush()
+        self.flush()
         self.stream.disconnect()
+        self.error = finished_problem(self.path) or ""
         self.busy_s += time.perf_counter() - start
+        if self.error:
+            raise RecordingError(self.error)

@@ -28,8 +28,15 @@ def viewer_command() -> list[str]:
 
 def view(store: Store, target: str, profile: str | None, seeds: int | None, no_spawn: bool) -> str:
     """Open the recordings of a run, or of an experiment's stored runs, in the viewer (or, `no_spawn`,
-    list their paths); returns the line to print. A run without a recording gets a note on stderr."""
+    list their paths); returns the line to print. A run without a recording gets a note on stderr; a
+    damaged one (harness/store.py: a truncated recording, say) is not opened."""
     is_run, runs = target_runs(target, store, profile, seeds)
+    damaged = {rid: why for rid in runs if (why := store.verify(rid)[1])}
+    if is_run and damaged:
+        raise InputError(f"run {target} is damaged ({damaged[target]}); rerun its command to redo it")
+    for rid, why in damaged.items():
+        print(f"note: {rid}: damaged ({why}); not opened", file=sys.stderr)
+    runs = {rid: p for rid, p in runs.items() if rid not in damaged}
     files = {rid: recording_files(store.run_dir(rid)) for rid in runs}
     missing = [rid for rid, f in files.items() if not f]
     if len(missing) == len(runs):
