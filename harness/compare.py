@@ -3,7 +3,9 @@
 Runs are matched by (algorithm, env, reward, seed, budget), not by run id, so that a changed
 default (a learning rate in a plugin) still meets its old run and shows up as a difference.
 Single-process algorithms must match exactly (wall-clock columns aside); the experiment file's
-`[tolerances]` names the approximate ones and how far their figures may move.
+`[tolerances]` names the approximate ones and how far their figures may move. A run whose files
+disagree (harness/store.py) is `damaged`, one failed or unfinished `not comparable`: never judged,
+and, like a run on one side only, a failure under `--strict` (and in `regress`), the reason in its note.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from harness.errors import InputError
 from harness.results import Run, metric_bounds, stored_runs
 from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
 from harness.stats import difference_ci, mean_ci
-from harness.store import CHECKSUMS
+from harness.store import CHECKSUMS, METRICS, SUMMARY, spec_problem
 from harness.tables import format_cell, to_csv, to_markdown
 
 COLUMNS = (
@@ -33,6 +35,7 @@ COLUMNS = (
 )  # fmt: skip
 MOVED = ("moved", "changed")
 ONE_SIDED = ("only in baseline", "only in candidate")
+NOT_JUDGED = ("damaged", "not comparable")  # a side's run is damaged (its files disagree), or failed / unfinished
 
 Key = tuple[str, str, str, int, str, Any]
 
@@ -48,7 +51,8 @@ class Comparison:
     pairs: int
 
     def moved(self, strict: bool = False) -> bool:
-        bad = MOVED + (ONE_SIDED if strict else ())
+        """Whether a result moved; strictly, also a run on one side only, damaged or not finished."""
+        bad = MOVED + (ONE_SIDED + NOT_JUDGED if strict else ())
         return any(r["verdict"] in bad for r in self.rows)
 
     def tally(self) -> dict[str, int]:
@@ -160,11 +164,30 @@ def _pair_rows(base: Run, cand: Run, tol: Tolerances, base_cell: list[Run]) -> l
     return rows
 
 
-def _one_sided(run: Run, side: str) -> dict[str, Any]:
-    return {
+def _status(run: Run) -> str:
+    return f"{run.status}: {run.error}" if run.error else run.status
+
+
+def _one_sided(run: Run, side: str, other: Path | None = None) -> dict[str, Any]:
+    """A run of one side that the other side lacks; where the other side has its folder, but one
+    that is damaged (no spec.json to match it by), the verdict is `damaged`, saying why."""
+    row = {
         "algorithm": run.cell[0], "env": run.cell[1], "reward": run.cell[2], "seed": run.spec["seed"], "budget_unit": run.budget[0],
-        "budget": run.budget[1], "verdict": f"only in {side}", "note": f"{run.run_id} ({run.status})",
+        "budget": run.budget[1], "verdict": f"only in {side}", "note": f"{run.run_id} ({_status(run)})",
     }  # fmt: skip
+    folder = other / "runs" / run.run_id if other is not None else None
+    kept = folder is not None and any((folder / name).exists() for name in (SUMMARY, METRICS))
+    if folder is not None and kept and (problem := spec_problem(folder)):
+        there = "candidate" if side == "baseline" else "baseline"
+        row |= {"verdict": "damaged", "note": f"{run.run_id}: the {there}'s folder of this run is damaged ({problem})"}
+    return row
+
+
+def _not_judged(b: Run, c: Run) -> dict[str, Any]:
+    """A matched pair that cannot be compared: a side damaged, failed or unfinished, and why."""
+    verdict = "damaged" if "damaged" in (b.status, c.status) else "not comparable"
+    note = "; ".join(f"{side} {_status(r)}" for side, r in (("baseline", b), ("candidate", c)) if r.status != "complete")
+    return {**_one_sided(b, "baseline"), "verdict": verdict, "note": f"{c.run_id}: {note}"}
 
 
 def _in_experiment(experiment: Experiment, run: Run) -> bool:
@@ -202,14 +225,12 @@ def compare(baseline: Path, candidate: Path, experiment: Experiment | None = Non
             matched.append((b_runs.pop(), c_runs.pop()))
         for b, c in matched:
             if b.status != "complete" or c.status != "complete":
-                rows.append(
-                    {**_one_sided(b, "baseline"), "verdict": "not comparable", "note": f"baseline {b.status}, candidate {c.status}"}
-                )
+                rows.append(_not_judged(b, c))
                 continue
             pairs += 1
             cell = [r for r in sides["baseline"] if r.cell == b.cell and r.budget == b.budget and r.status == "complete"]
             rows += _pair_rows(b, c, tolerances[b.cell], cell)
-        rows += [_one_sided(r, "baseline") for r in b_runs] + [_one_sided(r, "candidate") for r in c_runs]
+        rows += [_one_sided(r, "baseline", candidate) for r in b_runs] + [_one_sided(r, "candidate", baseline) for r in c_runs]
     if not pairs:
         scope = f" of experiment {experiment.name}" if experiment else ""
         counts = f"baseline {len(sides['baseline'])}, candidate {len(sides['candidate'])} runs{scope}"

@@ -2,7 +2,7 @@
 
 CI's guard that a change has not moved a result (`nox -s regress`): a fresh store is made by the same
 sweep that made `results/golden/` (each experiment's `smoke` profile), then `compare` judges it run
-by run with the experiment's `[tolerances]`, strictly (a run on one side only also counts).
+by run with the experiment's `[tolerances]`, strictly (a run on one side only, damaged or not finished also counts).
 `--regenerate` rebuilds the golden store instead (its diff is reviewed like code); `--fresh DIR` judges
 a store the smoke sweeps already made (`nox -s smoke` runs them once through the CLI, then this).
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from harness import registry, runner
 from harness.atomic import atomic_write_text, read_json
-from harness.compare import compare, terminal_table, write_tables
+from harness.compare import NOT_JUDGED, compare, terminal_table, write_tables
 from harness.errors import InputError
 from harness.resolve import resolve
 from harness.spec import Experiment, builtin_experiments, load_experiment
@@ -65,7 +65,9 @@ def check(exp: Experiment, golden: Path, fresh: Path, out: Path) -> int:
     moved = result.moved(strict=True)
     if moved:
         print(terminal_table([r for r in result.rows if r["verdict"] not in ("same", "within tolerance")]))
-    print(f"regress: {exp.name}: {'MOVED' if moved else 'unchanged'} ({result.pairs} runs compared)", file=sys.stderr)
+    bad = sum(r["verdict"] in NOT_JUDGED for r in result.rows)
+    also = f"; {bad} run(s) damaged or not finished, not compared (the reason in each row's note)" if bad else ""
+    print(f"regress: {exp.name}: {'MOVED' if moved else 'unchanged'} ({result.pairs} runs compared{also})", file=sys.stderr)
     return 1 if moved else 0
 
 

@@ -58,9 +58,11 @@ def test_known_differences_give_exactly_the_expected_verdicts(stores, tmp_path):
     }
     by = {(r["algorithm"], r["reward"], r["seed"], r["metric"]): r for r in rows}
     moved = by[("a3c", "sparse", "1", "progress_mean")]
-    assert (moved["baseline"], moved["candidate"], moved["difference"], moved["tolerance"]) == ("0.21", "0.41", "0.2", "0.05")
+    # stored at full precision (the difference is 0.41 - 0.21 as a float)
+    assert (moved["baseline"], moved["candidate"], moved["difference"], moved["tolerance"]) == ("0.21", "0.41", repr(0.41 - 0.21), "0.05")
     # the baseline cell's Student-t interval, 0.21 +- 4.303 x 0.01 / sqrt(3)
-    assert (moved["baseline_ci_low"], moved["baseline_ci_high"], moved["outside_interval"]) == ("0.1852", "0.2348", "yes")
+    low, high = (float(moved[k]) for k in ("baseline_ci_low", "baseline_ci_high"))
+    assert (low, high, moved["outside_interval"]) == (pytest.approx(0.1852, abs=1e-4), pytest.approx(0.2348, abs=1e-4), "yes")
     assert by[("a3c", "dense", "0", "progress_mean")]["outside_interval"] == "no"
     ident = {(r["algorithm"], r["seed"]): r["bit_identical"] for r in rows if r["metric"] == "all figures and metrics.csv"}
     assert ident[("random", "0")] == "yes" and ident[("random", "2")] == "no"
@@ -276,3 +278,77 @@ def test_compare_with_says_bit_identical_or_how_far_on_another_cpu(tmp_path):
     assert "random/cartpole/dense: 2 runs, return_mean: 2 same (1 bit-identical)" in changed.stdout
     same = cli("reproduce", str(exp), "--results", str(mine), "--compare-with", str(mine))
     assert same.returncode == 2 and "names the store the sweep writes to" in same.stderr
+
+
+# ---------------------------------------------------------------- a damaged store never passes the guard (issue 40, defect 1)
+
+
+def _real_recording(path: Path) -> bytes:
+    import rerun as rr
+
+    stream = rr.RecordingStream("rrlbench-test", recording_id="cut")
+    stream.save(path)
+    for i in range(20):
+        stream.set_time("episode", sequence=i)
+        stream.log("metrics/success_rate", rr.Scalars(i / 20))
+    stream.flush()
+    stream.disconnect()
+    return path.read_bytes()
+
+
+def _summary(folder: Path) -> dict:
+    return json.loads((folder / "summary.json").read_text())
+
+
+DAMAGES = {
+    "summary-edited": lambda f: (f / "summary.json").write_text(json.dumps({**_summary(f), "success_rate": 0.5})),
+    "summary-deleted": lambda f: (f / "summary.json").unlink(),
+    "metrics-garbage": lambda f: (f / "metrics.csv").write_text("garbage\x00,\n;;\n"),
+    "recording-truncated": lambda f: (f / "recording.rrd").write_bytes(_real_recording(f / "recording.rrd")[:-100]),
+    "spec-deleted": lambda f: (f / "spec.json").unlink(),
+}
+REASONS = {
+    "summary-edited": "summary.json does not match its own checksum",
+    "summary-deleted": "candidate unfinished",
+    "metrics-garbage": "metrics.csv",
+    "recording-truncated": "recording.rrd is truncated",
+    "spec-deleted": "spec.json is missing",
+}
+
+
+@pytest.fixture(scope="module")
+def golden_copy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("golden")
+    shutil.copytree(REPO / "results" / "golden" / "runs", root / "golden" / "runs")
+    return root / "golden"
+
+
+@pytest.mark.parametrize("damage", list(DAMAGES))
+def test_a_damaged_candidate_fails_compare_strict_and_regress_with_the_reason(golden_copy, tmp_path, damage, capsys):
+    """Each used to give "nothing moved beyond tolerance" and exit 0 (`not comparable` counted nowhere)."""
+    from harness import cli
+    from harness import regress as regress_mod
+
+    cand = tmp_path / "cand"
+    shutil.copytree(golden_copy, cand)
+    fig12 = rows_of(REPO / "results" / "golden" / "tables" / "fig12" / "runs.csv")
+    folder = cand / "runs" / next(r["run_id"] for r in fig12 if r["algorithm"] == "bc-e2e")  # a fig12 smoke run
+    DAMAGES[damage](folder)
+    assert cli.main(["compare", str(golden_copy), str(cand), "--strict", "--out", str(tmp_path / "t")]) == 1
+    out = capsys.readouterr().out
+    assert "MOVED" in out.splitlines()[-1]
+    rows = [r for r in rows_of(tmp_path / "t" / "all.csv") if r["verdict"] not in ("same", "within tolerance")]
+    assert len({(r["algorithm"], r["seed"]) for r in rows}) == 1 and rows[0]["algorithm"] == "bc-e2e", rows
+    assert rows[0]["verdict"] == ("not comparable" if damage == "summary-deleted" else "damaged") and REASONS[damage] in rows[0]["note"]
+    assert cli.main(["compare", str(golden_copy), str(cand), "--out", str(tmp_path / "t")]) == 0  # not strict: one-sided, as before
+    code = regress_mod.main(["--golden", str(golden_copy), "--experiments", "fig12", "--fresh", str(cand)])
+    captured = capsys.readouterr()
+    assert code == 1 and "regress: fig12: MOVED" in captured.err and "damaged or not finished" in captured.err
+    assert REASONS[damage] in captured.out
+
+
+def test_the_golden_store_against_itself_passes_strict(golden_copy, capsys):
+    from harness import cli
+
+    assert cli.main(["compare", str(golden_copy), str(golden_copy), "--strict"]) == 0
+    assert "nothing moved beyond tolerance" in capsys.readouterr().out
