@@ -3,8 +3,13 @@
 Pure functions of numbers (no files, no store); every random draw comes from a generator seeded
 with BOOTSTRAP_SEED, so the same values always give the same numbers.
 
-  a cell's mean             Student-t interval                          `mean_ci`
-  a difference of means     Welch interval, exact permutation p-value   `difference_ci`
+  a cell's mean             Student-t interval, no narrower than the    `mean_ci`
+                            Clopper-Pearson interval of the pooled evaluation episodes (rates)
+  a difference of means     Welch interval, no narrower than Newcombe's `difference_ci`
+                            interval from the two cells' pooled episodes; exact permutation p-value
+  a bounded mean, any spread distribution-free (DKW / Anderson) bound  `bounded_mean_ci`, `bounded_difference_ci`
+  seeds that split          two groups beyond evaluation noise          `seeds_split`
+  seeds for 80% power       noncentral t, the exact test's floor        `seeds_needed`
   interquartile mean (IQM)  Tukey-McLaughlin trimmed-t interval         `iqm_ci`
   probability of improvement Mann-Whitney U / (n m), exact p-value;     `improvement`
                             percentile-bootstrap interval from n >= BOOTSTRAP_MIN_N only
@@ -14,8 +19,16 @@ Why not the percentile bootstrap everywhere: with n values it draws from the n v
 n = 3 its interval of a mean is [min, max] and holds a normal mean about 74% of the time
 (tests/test_stats.py simulates it); it reaches about 93.5% only near n = 30. The t and Welch
 intervals hold 95% for normal data at every n, and, as simulated, for means of Bernoulli
-evaluations (success rates) away from 0 and 1. A cell whose seeds all score the same has a
-zero-width t interval: nothing in the data shows spread (a success rate of 1.0 on every seed).
+evaluations (success rates) away from 0 and 1. Near 0 and 1 a rate's seeds often all score the
+same and the t interval collapses to a point although each seed saw only k episodes: where the
+evaluation episodes behind each seed are known (`trials`), the interval is widened to at least the
+exact interval of the pooled episodes (0 flags in 50 episodes: [0, 0.071], never [0, 0]).
+Where seeds split into good and bad runs (80% at 0.98, 20% at 0.3) no interval from 3-5 values can
+hold its 95% unless it is distribution-free, and those are wide (`bounded_mean_ci`); the t interval
+then covers about half the time at 3 seeds (tests/test_stats.py measures every method on equal,
+Beta-spread and bimodal seeds), so the tables flag such cells (`seeds_split`) beside their values.
+Every decision is one-sided at ALPHA = 0.025: each side of the 95% two-sided interval, and the
+exact tests' p compared with the same level.
 """
 
 from __future__ import annotations
@@ -35,6 +48,12 @@ LOW_N = 5  # below this many seeds a verdict carries "low n"
 EXACT_LIMIT = 200_000  # permutation tests enumerate every split up to this many, else draw RESAMPLES of them
 Values = Sequence[float] | np.ndarray  # per-seed (or per-run) scores, shape (n,)
 IQM_TRIM = 0.25  # IQM: the mean after cutting floor(0.25 n) values from each end (rliable's scipy trim_mean)
+ALPHA = 0.025  # the one-sided level of every decision: each side of a 95% two-sided interval, and every p
+POWER = 0.8  # the power `seeds_needed` plans for
+SEEDS_MAX = 1000  # seeds_needed gives None beyond this many
+SPLIT_GAP = 0.2  # seeds_split: the least gap between two groups of a bounded metric's seeds, as a share of its range
+SPLIT_P = 0.001  # seeds_split: Fisher's exact p the two groups' pooled episodes must reach to differ beyond noise
+Trials = Sequence[int] | np.ndarray | None  # evaluation episodes behind each seed's rate, shape (n,); None: unknown
 
 
 @dataclass(frozen=True)
@@ -50,7 +69,7 @@ class Estimate:
     low: float
     high: float
     n: int
-    method: str = ""  # how the interval was made: "t", "welch", "trimmed-t", "bootstrap", "" (none)
+    method: str = ""  # how the interval was made: "t", "t+cp", "welch", "welch+cp", "trimmed-t", "dkw", "bootstrap", "" (none)
     p: float = math.nan
     p_min: float = math.nan
 
@@ -75,19 +94,46 @@ def _array(values: Values) -> np.ndarray:
     return np.asarray(values, dtype=float).ravel()
 
 
-def mean_ci(values: Values, bounds: Bounds = None) -> Estimate:
-    """The mean over seeds and its 95% Student-t interval, mean +- t(0.975, n-1) s / sqrt(n), cut to `bounds`.
+def pooled(values: Values, trials: Trials) -> tuple[int, int] | None:
+    """(successes, episodes) of the pooled evaluation episodes of rates `values` (shape (n,)), each
+    from `trials` episodes (shape (n,)); None where trials are unknown or any is not positive."""
+    if trials is None:
+        return None
+    x, k = _array(values), np.asarray(trials, dtype=float).ravel()
+    if len(k) != len(x) or len(x) == 0 or not np.all(k > 0) or not np.all(np.isfinite(k)):
+        return None
+    return int(round(float(np.sum(x * k)))), int(np.sum(k))
 
-    values: per-seed scores, shape (n,). n = 0 gives NAN; n = 1 the mean without an interval.
+
+def _hull(est: Estimate, low: float, high: float, suffix: str) -> Estimate:
+    """The interval widened to hold [low, high] as well; the method named with the floor's `suffix`."""
+    if math.isnan(est.low):
+        return replace(est, low=low, high=high, method=f"{suffix.lstrip('+')}")
+    return replace(est, low=min(est.low, low), high=max(est.high, high), method=est.method + suffix)
+
+
+def mean_ci(values: Values, bounds: Bounds = None, trials: Trials = None) -> Estimate:
+    """The mean over seeds and its 95% Student-t interval, mean +- t(0.975, n-1) s / sqrt(n), cut to
+    `bounds`; with `trials` (rates: the evaluation episodes behind each seed) widened to hold the
+    Clopper-Pearson interval of the pooled episodes too (method "t+cp"), so no interval is narrower
+    than the episodes allow, and one seed still gets that interval (method "cp").
+
+    values: per-seed scores, shape (n,); trials: shape (n,) or None. n = 0 gives NAN; n = 1 the
+    mean without an interval (without trials).
     """
     x = _array(values)
     if len(x) == 0:
         return NAN
     m = float(x.mean())
+    counts = pooled(x, trials)
     if len(x) < 2:
-        return Estimate(m, math.nan, math.nan, 1, "t")
-    half = float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
-    return within(Estimate(m, m - half, m + half, len(x), "t"), bounds)
+        est = Estimate(m, math.nan, math.nan, 1, "t")
+    else:
+        half = float(stats.t.ppf(1 - ALPHA, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+        est = Estimate(m, m - half, m + half, len(x), "t")
+    if counts is not None:
+        est = _hull(est, *clopper_pearson(*counts), "+cp")
+    return within(est, bounds)
 
 
 def welch(a: Values, b: Values) -> tuple[float, float, float]:
@@ -129,12 +175,26 @@ def permutation_p(a: Values, b: Values, margin: float = 0.0) -> tuple[float, flo
     return float(p), float(p_min)
 
 
-def difference_ci(a: Values, b: Values, margin: float = 0.0, bounds: Bounds = None) -> Estimate:
-    """mean(a) - mean(b) with its 95% Welch interval, and the exact permutation p of it exceeding
-    `margin`; the interval cut to the range of a difference of values in `bounds`.
+def newcombe(a: tuple[int, int], b: tuple[int, int]) -> tuple[float, float]:
+    """95% interval of p_a - p_b from (successes, episodes) of each (Newcombe's square-and-add
+    method with Clopper-Pearson limits, so conservative: 0 of 50 against 0 of 50 gives +-0.071)."""
+    (ka, na), (kb, nb) = a, b
+    pa, pb = ka / na, kb / nb
+    (la, ua), (lb, ub) = clopper_pearson(ka, na), clopper_pearson(kb, nb)
+    d = pa - pb
+    return d - math.hypot(pa - la, ub - pb), d + math.hypot(ua - pa, pb - lb)
 
-    a: per-seed scores of one cell, shape (n,); b: of the other, shape (m,). n = min(n, m) in the
-    Estimate; NAN when either is empty, no interval or p when either has one value.
+
+def difference_ci(
+    a: Values, b: Values, margin: float = 0.0, bounds: Bounds = None, trials_a: Trials = None, trials_b: Trials = None
+) -> Estimate:
+    """mean(a) - mean(b) with its 95% Welch interval, and the exact one-sided permutation p of it
+    exceeding `margin`; with both cells' `trials` (rates) widened to hold Newcombe's interval of the
+    two cells' pooled episodes (method "welch+cp"); cut to the range of a difference of values in `bounds`.
+
+    a: per-seed scores of one cell, shape (n,); b: of the other, shape (m,); trials_a, trials_b:
+    shapes (n,), (m,) or None. n = min(n, m) in the Estimate; NAN when either is empty, no interval
+    or p when either has one value.
     """
     x, y = _array(a), _array(b)
     if len(x) == 0 or len(y) == 0:
@@ -143,9 +203,106 @@ def difference_ci(a: Values, b: Values, margin: float = 0.0, bounds: Bounds = No
     if min(len(x), len(y)) < 2:
         return Estimate(d, math.nan, math.nan, min(len(x), len(y)), "welch")
     _, se, df = welch(x, y)
-    half = 0.0 if se == 0 else float(stats.t.ppf(0.975, df) * se)
+    half = 0.0 if se == 0 else float(stats.t.ppf(1 - ALPHA, df) * se)
     p, p_min = permutation_p(x, y, margin)
-    return within(Estimate(d, d - half, d + half, min(len(x), len(y)), "welch", p, p_min), difference_bounds(bounds))
+    est = Estimate(d, d - half, d + half, min(len(x), len(y)), "welch", p, p_min)
+    ca, cb = pooled(x, trials_a), pooled(y, trials_b)
+    if ca is not None and cb is not None:
+        est = _hull(est, *newcombe(ca, cb), "+cp")
+    return within(est, difference_bounds(bounds))
+
+
+def bounded_mean_ci(values: Values, bounds: Bounds, alpha: float = ALPHA) -> Estimate:
+    """A distribution-free 95% interval of the mean of values that cannot leave `bounds` (Anderson's
+    bound with the Dvoretzky-Kiefer-Wolfowitz band, Massart's constant): it holds for any spread of
+    the seeds, split ones included, and is wide at few seeds (all seeds at 0.98: [0.21, 1.0] at n = 3,
+    [0.56, 0.99] at n = 10). Each side moves eps = sqrt(ln(1/alpha) / (2n)) of the mass to the bound.
+
+    values: shape (n,); bounds: (lo, hi), required (None gives an Estimate without an interval).
+    """
+    x = np.sort(_array(values))
+    n = len(x)
+    if n == 0:
+        return NAN
+    m = float(x.mean())
+    if bounds is None or n < 2:
+        return Estimate(m, math.nan, math.nan, n, "dkw")
+    eps = math.sqrt(math.log(1 / alpha) / (2 * n))
+    eps = min(eps, 1.0)
+    # the lowest mean the band allows: eps of the mass taken off the top values and put on the lower
+    # bound (the kept mass, 1/n a value from the bottom); the highest, mirrored
+    low_w = np.diff(np.concatenate([[0.0], np.minimum(np.arange(1, n + 1) / n, 1 - eps)]))
+    low = float(np.sum(low_w * x) + eps * bounds[0])
+    high = float(np.sum(low_w[::-1] * x) + eps * bounds[1])
+    return Estimate(m, max(low, bounds[0]), min(high, bounds[1]), n, "dkw")
+
+
+def bounded_difference_ci(a: Values, b: Values, bounds: Bounds) -> Estimate:
+    """mean(a) - mean(b) with a distribution-free 95% interval: each cell's `bounded_mean_ci` at
+    half the level (Bonferroni), their extremes subtracted. a: shape (n,), b: shape (m,)."""
+    ea, eb = bounded_mean_ci(a, bounds, ALPHA / 2), bounded_mean_ci(b, bounds, ALPHA / 2)
+    if ea.n == 0 or eb.n == 0:
+        return NAN
+    return Estimate(ea.mean - eb.mean, ea.low - eb.high, ea.high - eb.low, min(ea.n, eb.n), "dkw")
+
+
+def seeds_split(values: Values, trials: Trials = None, bounds: Bounds = None) -> bool:
+    """Whether the seeds fall into two groups (at the widest gap between their sorted values) far
+    apart: the gap at least SPLIT_GAP of `bounds`' range and twice the spread inside both groups,
+    and, where the evaluation episodes are known, the groups' pooled rates different beyond their
+    evaluation noise (Fisher's exact test, two-sided p < SPLIT_P). Unbounded metrics need the gap
+    to be twice the spread inside the groups and half the values' range at least.
+
+    values: shape (n,), n >= 3 (fewer never split); trials: shape (n,) or None.
+    """
+    x = _array(values)
+    if len(x) < 3:
+        return False
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    gaps = np.diff(xs)
+    i = int(np.argmax(gaps))
+    gap, inside = float(gaps[i]), float((xs[i] - xs[0]) + (xs[-1] - xs[i + 1]))
+    if gap <= 0 or gap < 2 * inside:
+        return False
+    if bounds is not None and gap < SPLIT_GAP * (bounds[1] - bounds[0]):
+        return False
+    counts = None if trials is None else np.asarray(trials, dtype=float).ravel()[order]
+    if counts is not None and pooled(xs, counts) is not None:
+        lo, hi = pooled(xs[: i + 1], counts[: i + 1]), pooled(xs[i + 1 :], counts[i + 1 :])
+        assert lo is not None and hi is not None
+        table = [[lo[0], lo[1] - lo[0]], [hi[0], hi[1] - hi[0]]]
+        return bool(stats.fisher_exact(table).pvalue < SPLIT_P)
+    return True
+
+
+def power(distance: float, sd: float, n: int, groups: int = 1, alpha: float = ALPHA) -> float:
+    """Power of the one-sided t test at level alpha to see a true `distance` (> 0) from the line,
+    with per-seed standard deviation `sd`, at n seeds (per side, for groups = 2: Welch with equal
+    sizes and spreads, df = 2n - 2). sd = 0 gives 1 (where distance > 0)."""
+    if distance <= 0 or n < 2:
+        return 0.0
+    if sd <= 0:
+        return 1.0
+    df = n - 1 if groups == 1 else 2 * n - 2
+    ncp = distance / (sd * math.sqrt(groups / n))
+    return float(stats.nct.sf(stats.t.ppf(1 - alpha, df), df, ncp))
+
+
+def seeds_needed(distance: float, sd: float, groups: int = 1, alpha: float = ALPHA, target: float = POWER) -> int | None:
+    """The fewest seeds (per side, for groups = 2) at which the one-sided t test at level alpha has
+    power `target` for a true `distance` with per-seed spread `sd`, and, for two groups, at which the
+    exact permutation test can reach alpha at all (1 / C(2n, n) <= alpha: 4 a side at 0.025).
+    None where distance <= 0 (nothing to detect) or more than SEEDS_MAX would be needed."""
+    if not distance > 0:
+        return None
+    floor = 2
+    while groups == 2 and 1 / math.comb(2 * floor, floor) > alpha:
+        floor += 1
+    for n in range(floor, SEEDS_MAX + 1):
+        if power(distance, sd, n, groups, alpha) >= target:
+            return n
+    return None
 
 
 def iqm(values: Values) -> float:

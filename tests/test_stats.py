@@ -1,5 +1,7 @@
-"""harness.stats: simulated coverage of every interval at the seed counts used here, and each
-statistic checked against values derived independently (scipy's own tests, brute force)."""
+"""harness.stats: simulated coverage of every interval at the seed counts used here (normal data,
+and success rates of 100 evaluation episodes a seed spread the three ways our runs spread: equal
+rates, Beta between seeds, seeds split into good and bad), and each statistic checked against
+values derived independently (scipy's own tests, brute force)."""
 
 from __future__ import annotations
 
@@ -148,4 +150,143 @@ def test_clopper_pearson_and_performance_profile() -> None:
 def test_no_interval_from_fewer_than_two_values() -> None:
     assert stats.mean_ci([]).n == 0 and math.isnan(stats.mean_ci([0.4]).low)
     assert math.isnan(stats.difference_ci([0.4], [0.1, 0.2]).low)
-    assert stats.mean_ci([1.0, 1.0, 1.0]) == stats.Estimate(1.0, 1.0, 1.0, 3, "t")  # no spread: zero width
+    assert stats.mean_ci([1.0, 1.0, 1.0]) == stats.Estimate(1.0, 1.0, 1.0, 3, "t")  # no spread, no episodes known: zero width
+
+
+# ---------------------------------------------------------------- the floor from the evaluation episodes
+
+EPISODES = 100  # evaluation episodes behind each simulated seed's success rate
+RATE_REPS = 1000  # repetitions per setting of simulated success rates: a coverage to about +- 1.4 points
+BIMODAL = (0.8, 0.98, 0.3)  # seeds split: 80% of them at 0.98, 20% at 0.3 (phase-input: 0.21 / 0.33 / 0.83)
+
+
+def _rates(rng: np.random.Generator, spread: str, n: int, level: float = 0.995) -> tuple[np.ndarray, float]:
+    """n seeds' success rates over EPISODES episodes each, and the true mean over seeds: every seed
+    at `level` (equal), seeds' rates from Beta(8, 2) (mean 0.8, sd 0.12), or BIMODAL."""
+    if spread == "equal":
+        p, mu = np.full(n, level), level
+    elif spread == "beta":
+        p, mu = rng.beta(8, 2, n), 0.8
+    else:
+        share, good, bad = BIMODAL
+        p, mu = np.where(rng.random(n) < share, good, bad), share * good + (1 - share) * bad
+    return rng.binomial(EPISODES, p) / EPISODES, mu
+
+
+def _coverage(spread: str, n: int, method: str, level: float = 0.995) -> float:
+    rng = np.random.default_rng(100 * n + len(spread) + int(level * 10))
+    hits = 0
+    for _ in range(RATE_REPS):
+        x, mu = _rates(rng, spread, n, level)
+        if method == "t":
+            e = stats.mean_ci(x, (0.0, 1.0))
+        elif method == "t+cp":
+            e = stats.mean_ci(x, (0.0, 1.0), [EPISODES] * n)
+        else:
+            e = stats.bounded_mean_ci(x, (0.0, 1.0))
+        hits += e.low <= mu <= e.high
+    return hits / RATE_REPS
+
+
+# (spread, n, method): the coverage range docs/statistics.md states for it. t: the Student-t interval
+# alone; t+cp: with the floor of the pooled episodes (what the tables use); dkw: distribution-free.
+COVERAGE = {
+    ("equal", 3, "t"): (0.70, 0.80),  # 23% of intervals have zero width at a true 0.995
+    ("equal", 5, "t"): (0.85, 0.94),
+    ("equal", 3, "t+cp"): (0.95, 1.0),
+    ("equal", 5, "t+cp"): (0.95, 1.0),
+    ("equal", 10, "t+cp"): (0.95, 1.0),
+    ("beta", 3, "t+cp"): (0.91, 0.97),
+    ("beta", 5, "t+cp"): (0.91, 0.97),
+    ("beta", 10, "t+cp"): (0.91, 0.97),
+    ("bimodal", 3, "t+cp"): (0.43, 0.55),  # it holds only when a bad seed shows: 1 - 0.8^3 = 0.488
+    ("bimodal", 5, "t+cp"): (0.61, 0.73),
+    ("bimodal", 10, "t+cp"): (0.84, 0.92),
+    ("beta", 3, "dkw"): (0.95, 1.0),
+    ("bimodal", 3, "dkw"): (0.95, 1.0),
+    ("bimodal", 5, "dkw"): (0.95, 1.0),
+    ("bimodal", 10, "dkw"): (0.95, 1.0),
+}
+
+
+@pytest.mark.parametrize(("spread", "n", "method"), list(COVERAGE), ids=lambda x: str(x))
+def test_coverage_of_each_method_where_seeds_spread_as_ours_do(spread: str, n: int, method: str) -> None:
+    low, high = COVERAGE[(spread, n, method)]
+    assert low <= _coverage(spread, n, method) <= high
+
+
+@pytest.mark.parametrize("n", [3, 5, 10])
+def test_the_floor_holds_equal_rates_away_from_the_edge_too(n: int) -> None:
+    assert 0.95 <= _coverage("equal", n, "t+cp", level=0.6) <= 0.995
+
+
+def test_no_zero_width_interval_where_the_episodes_are_known() -> None:
+    """0 flags in 5 x 10 episodes is [0, 0.071] (Clopper-Pearson of 0 in 50), never [0, 0]."""
+    e = stats.mean_ci([0.0] * 5, (0.0, 1.0), [10] * 5)
+    assert (e.low, e.method) == (0.0, "t+cp") and e.high == pytest.approx(sp.binomtest(0, 50).proportion_ci().high)
+    assert stats.mean_ci([1.0] * 3, (0.0, 1.0), [100] * 3).low == pytest.approx(sp.binomtest(300, 300).proportion_ci().low)
+    assert stats.mean_ci([0.5], (0.0, 1.0), [20]).method == "cp"  # one seed: the episodes' interval alone
+    assert stats.mean_ci([0.2, 0.5, 0.8], (0.0, 1.0), [100] * 3).low == stats.mean_ci([0.2, 0.5, 0.8], (0.0, 1.0)).low  # t wider
+    d = stats.difference_ci([0.0] * 5, [0.0] * 5, 0.05, (0.0, 1.0), [10] * 5, [10] * 5)  # the interval difference_ci gives
+    assert d.method == "welch+cp" and d.high == pytest.approx(e.high) and d.low == pytest.approx(-e.high)  # Newcombe, CP limits
+    assert stats.pooled([0.5, 0.25], [10, 4]) == (6, 14) and stats.pooled([0.5], None) is None
+
+
+@pytest.mark.parametrize("n", [3, 5, 10])
+def test_the_difference_floor_holds_where_both_cells_sit_at_the_edge(n: int) -> None:
+    """difference_ci's interval (without its permutation test, which the coverage does not need):
+    Welch widened to hold Newcombe's interval of the pooled episodes."""
+    rng = np.random.default_rng(n)
+    hits = hits_plain = 0
+    for _ in range(RATE_REPS):
+        a, b = rng.binomial(EPISODES, 0.999, n) / EPISODES, rng.binomial(EPISODES, 0.995, n) / EPISODES
+        d, se, df = stats.welch(a, b)
+        half = sp.t.ppf(0.975, df) * se
+        pa, pb = stats.pooled(a, [EPISODES] * n), stats.pooled(b, [EPISODES] * n)
+        assert pa is not None and pb is not None
+        low, high = stats.newcombe(pa, pb)
+        hits += min(d - half, low) <= 0.004 <= max(d + half, high)
+        hits_plain += d - half <= 0.004 <= d + half
+    assert 0.95 <= hits / RATE_REPS <= 1.0 and hits_plain / RATE_REPS < 0.93  # Welch alone: 0.82 at n = 3, 0.92 at n = 10
+
+
+def test_the_distribution_free_interval_is_anderson_s_bound() -> None:
+    """Every seed at 0.98, 3 seeds: eps = sqrt(ln 40 / 6) of the mass moved to 0 (low) and to 1 (high)."""
+    eps = math.sqrt(math.log(40) / 6)
+    e = stats.bounded_mean_ci([0.98, 0.98, 0.98], (0.0, 1.0))
+    assert (e.low, e.high, e.method) == (pytest.approx(0.98 * (1 - eps)), pytest.approx(0.98 * (1 - eps) + eps), "dkw")
+    d = stats.bounded_difference_ci([0.9] * 10, [0.1] * 10, (0.0, 1.0))
+    assert d.low < 0.8 < d.high and d.method == "dkw"
+    assert math.isnan(stats.bounded_mean_ci([1.0, 2.0], None).low)  # unbounded: no distribution-free interval
+
+
+def test_split_seeds_are_flagged_where_a_bad_seed_shows_and_rarely_otherwise() -> None:
+    assert stats.seeds_split([0.21, 0.33, 0.83], [100] * 3, (0.0, 1.0))  # e2e-ablation's phase-input
+    assert not stats.seeds_split([0.86, 1.0, 0.98, 1.0, 0.96], [50] * 5, (0.0, 1.0))  # cortex: spread, no two groups
+    assert not stats.seeds_split([0.0, 0.0, 0.1], [10] * 3, (0.0, 1.0))  # 1 of 10 episodes: noise
+    assert stats.seeds_split([179.2, 500, 500, 272.7, 500])  # returns: solved and unsolved seeds
+    assert not stats.seeds_split([0.2, 0.8])  # two values never split
+    rng = np.random.default_rng(5)
+    flagged = {spread: 0 for spread in ("equal", "bimodal")}
+    shown = 0
+    for _ in range(500):
+        for spread in flagged:
+            x, _ = _rates(rng, spread, 10, 0.6)
+            flagged[spread] += stats.seeds_split(x, [EPISODES] * 10, (0.0, 1.0))
+            shown += spread == "bimodal" and bool(np.any(x < 0.6))
+    assert flagged["equal"] <= 5 and flagged["bimodal"] >= 0.95 * shown
+
+
+def test_seeds_needed_is_the_noncentral_t_power() -> None:
+    """80% power at one-sided 0.025 for an effect of one sd: 10 seeds (one cell), 17 a side (two);
+    two cells never fewer than the exact test needs to reach 0.025 at all (4 a side: 1/70)."""
+    assert stats.seeds_needed(0.1, 0.1) == 10 and stats.seeds_needed(0.1, 0.1, groups=2) == 17
+    assert stats.power(0.1, 0.1, 10) >= 0.8 > stats.power(0.1, 0.1, 9)
+    rng = np.random.default_rng(3)  # the power, simulated, at 17 a side
+    hits = 0
+    for _ in range(REPS):
+        d, se, df = stats.welch(rng.normal(0.1, 0.1, 17), rng.normal(0.0, 0.1, 17))
+        hits += d - sp.t.ppf(0.975, df) * se > 0
+    assert 0.77 <= hits / REPS <= 0.86
+    assert stats.seeds_needed(0.5, 0.0, groups=2) == 4 and stats.seeds_needed(0.5, 0.0) == 2
+    assert stats.seeds_needed(0.0, 0.1) is None and stats.seeds_needed(1e-4, 1.0) is None  # nothing to see; beyond SEEDS_MAX
