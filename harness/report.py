@@ -10,25 +10,38 @@ harness.tables, harness.results, harness.claims and harness.figures.
 
 from __future__ import annotations
 
+import csv
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
 from harness.atomic import atomic_write_text
-from harness.claims import CLAIM_COLUMNS, Claim, Verdict, claim_rows, judge, load_claims, readings
+from harness.claims import (
+    CLAIM_COLUMNS,
+    VERDICTS,
+    Claim,
+    Verdict,
+    claim_rows,
+    evaluation_episodes,
+    experiment_claims,
+    judge,
+    readings,
+    tally,
+)
 from harness.envs import FAMILIES
 from harness.figures import LAYOUTS, write_figures
 from harness.results import ExperimentRuns, Run, complete_values, experiment_runs, metric_bounds
 from harness.spec import Experiment
-from harness.stats import BOOTSTRAP_MIN_N, LOW_N, difference_ci, improvement, iqm_ci, mean_ci
+from harness.stats import ALPHA, BOOTSTRAP_MIN_N, LOW_N, bounded_mean_ci, difference_ci, improvement, iqm_ci, mean_ci, seeds_split
 from harness.store import CHECKSUMS, Store
-from harness.tables import format_cell, to_csv, to_markdown
+from harness.tables import to_csv, to_markdown
 
 PER_RUN_FIRST = ("run_id", "algorithm", "env", "reward", "seed", "budget_unit", "budget", "status")
 PER_RUN_LAST = ("wall_s", "error")
 AGGREGATE_COLUMNS = (
     "algorithm", "env", "reward", "budget_unit", "budget", "metric", "n_seeds", "mean", "ci_low", "ci_high", "method",
-    "iqm", "iqm_low", "iqm_high", "iqm_method", "values", "n_failed", "n_missing", "not_complete",
+    "iqm", "iqm_low", "iqm_high", "iqm_method", "robust_low", "robust_high", "robust_method", "episodes", "split", "values",
+    "n_failed", "n_missing", "not_complete",
 )  # fmt: skip
 PAIR_COLUMNS = (
     "env", "metric", "a", "b", "n_a", "n_b", "difference", "diff_low", "diff_high", "diff_method", "p_value", "p_min",
@@ -71,18 +84,30 @@ def aggregate_rows(er: ExperimentRuns) -> list[dict[str, Any]]:
             vals = complete_values(runs, metric)
             if not vals and metric not in {k for r in runs for k in r.summary}:
                 continue
-            est, robust = mean_ci(vals, metric_bounds(metric)), iqm_ci(vals, metric_bounds(metric))
+            bounds = metric_bounds(metric)
+            trials = _trials(runs, metric)
+            est, robust = mean_ci(vals, bounds, trials), iqm_ci(vals, bounds)
+            free = bounded_mean_ci(vals, bounds)
             rows.append(
                 {
                     "algorithm": cell[0], "env": cell[1], "reward": cell[2], "budget_unit": unit, "budget": budget, "metric": metric,
                     "n_seeds": est.n, "mean": est.mean, "ci_low": est.low, "ci_high": est.high, "method": est.method,
                     "iqm": robust.mean, "iqm_low": robust.low, "iqm_high": robust.high, "iqm_method": robust.method,
-                    "values": " ".join(format_cell(v) for v in vals),
+                    "robust_low": free.low, "robust_high": free.high, "robust_method": free.method if bounds else "",
+                    "episodes": sum(trials) if trials else None, "split": "seeds split" if seeds_split(vals, trials, bounds) else "",
+                    "values": tuple(vals),
                     "n_failed": sum(r.status in ("failed", "damaged") for r in runs),
                     "n_missing": sum(r.status in ("missing", "unfinished") for r in runs), "not_complete": not_complete,
                 }
             )  # fmt: skip
     return rows
+
+
+def _trials(runs: list[Run], metric: str) -> list[int] | None:
+    """The evaluation episodes behind each complete run's rate `metric`, in complete_values' order;
+    None where any is unknown (not a rate of episodes)."""
+    trials = [evaluation_episodes(r, metric) for r in runs if r.status == "complete" and isinstance(r.summary.get(metric), (int, float))]
+    return None if not trials or any(t is None for t in trials) else [int(t) for t in trials if t is not None]
 
 
 def pair_rows(er: ExperimentRuns) -> list[dict[str, Any]]:
@@ -98,7 +123,8 @@ def pair_rows(er: ExperimentRuns) -> list[dict[str, Any]]:
             a, b = complete_values(_cell_runs(er, ca), metric), complete_values(_cell_runs(er, cb), metric)
             if len(a) < 2 or len(b) < 2:
                 continue
-            d, poi = difference_ci(a, b, bounds=metric_bounds(metric)), improvement(a, b)
+            ta, tb = _trials(_cell_runs(er, ca), metric), _trials(_cell_runs(er, cb), metric)
+            d, poi = difference_ci(a, b, bounds=metric_bounds(metric), trials_a=ta, trials_b=tb), improvement(a, b)
             rows.append(
                 {
                     "env": ca[1], "metric": metric, "a": f"{ca[0]} ({ca[2]})", "b": f"{cb[0]} ({cb[2]})", "n_a": len(a), "n_b": len(b),
@@ -119,18 +145,24 @@ def against_baseline(er: ExperimentRuns, baseline: str | None) -> str:
     family = FAMILIES.get(cells[baseline][1])
     metric = family.metric_names[0] if family else "success_rate"
     base = complete_values(_cell_runs(er, cells[baseline]), metric)
+    base_trials = _trials(_cell_runs(er, cells[baseline]), metric)
     if len(base) < 2:
         return ""
     effects = []
     for label, cell in cells.items():
         vals = complete_values(_cell_runs(er, cell), metric)
         if label != baseline and len(vals) >= 2:
-            d = difference_ci(vals, base, bounds=metric_bounds(metric))
+            d = difference_ci(
+                vals, base, bounds=metric_bounds(metric), trials_a=_trials(_cell_runs(er, cell), metric), trials_b=base_trials
+            )
             effects.append((d.mean, f"`{label}` {d.mean:+.2f} [{d.low:.2f}, {d.high:.2f}] (p = {d.p:.2g}, n = {len(vals)})"))
     if not effects:
         return ""
     listed = "; ".join(text for _, text in sorted(effects, key=lambda e: -e[0]))
-    return f"Against the baseline `{baseline}` (final `{metric}`, difference of means over seeds, Welch 95% interval): {listed}.\n"
+    return (
+        f"Against the baseline `{baseline}` (final `{metric}`, difference of means over seeds, Welch 95% interval no narrower "
+        f"than the pooled episodes allow): {listed}.\n"
+    )
 
 
 def provenance_lines(er: ExperimentRuns) -> list[str]:
@@ -159,15 +191,20 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
     name = exp.report_name(er.profile)
     parts = [f"## {name}\n", f"{exp.description}\n", "### Provenance\n", "\n".join(provenance_lines(er)) + "\n"]
     if verdicts:
-        tally = Counter(v.verdict for v in verdicts)
-        parts += ["### Claims of the thesis\n", ", ".join(f"{n} {k}" for k, n in tally.items()) + ".\n"]
+        parts += ["### Claims of the thesis\n", tally(verdicts) + ".\n"]
+        by_figure: dict[str, list[Verdict]] = {}
+        for v in verdicts:
+            by_figure.setdefault(v.claim.figure, []).append(v)
+        if len(by_figure) > 1:
+            parts.append("\n".join(f"- {figure}: {tally(vs)}" for figure, vs in by_figure.items()) + "\n")
         sources = sorted({f"{v.claim.id}: {v.claim.source}" for v in verdicts if v.claim.source})
         if sources:
             parts.append("Not from the thesis text: " + "; ".join(sources) + ".\n")
         rows = [r | {"verdict": r["verdict"] + (f" ({r['caveat']})" if r["caveat"] else "")} for r in claim_rows(verdicts)]
         shown = (
-            "claim", "figure", "metric", "budget", "thesis", "ours", "ci_low", "ci_high", "method", "n_seeds", "p_value",
-            "poi", "verdict", "why", "also", "also_ours", "also_low", "also_high", "also_verdict",
+            "claim", "figure", "metric", "budget", "thesis", "ours", "ci_low", "ci_high", "method", "n_seeds", "values",
+            "p_value", "p_against", "p_min", "poi", "verdict", "size", "seeds_needed", "why", "also", "also_ours", "also_low",
+            "also_high", "also_verdict",
         )  # fmt: skip
         parts.append(to_markdown(rows, [c for c in shown if any(r.get(c) not in (None, "") for r in rows)]))
         if read := readings(verdicts):  # claims restated with another reading of a cell (fig12: e2e as bc-e2e or ddpg-her)
@@ -178,12 +215,24 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
         parts.append("What the thesis plotted, and the measure each claim is judged on:\n")
         parts.append("\n".join(f"- {', '.join(ids)}: {text}" for text, ids in measures.items()) + "\n")
         parts.append(
-            f"ours: mean over seeds (or difference of means), 95% interval by `method` (t: Student-t; welch: Welch), n seeds "
-            f"(the smaller cell's, for a difference); p_value: exact one-sided permutation test of the difference (its smallest "
-            f"possible value is 1/C(n+m, n): 0.05 at 3 against 3 seeds, 0.004 at 5 against 5); poi: probability of improvement, "
-            f"U/(n m); low n: fewer than {LOW_N} seeds. `also`: the claim's second measure, judged by the same rule, beside.\n"
+            f"ours: mean over seeds (or difference of means), 95% interval by `method` (t: Student-t; welch: Welch; +cp: widened "
+            f"to hold the exact interval of the pooled evaluation episodes, Clopper-Pearson or Newcombe's from it), n seeds (the "
+            f"smaller cell's, for a difference), values: each seed's (a | b for a difference); p_value: exact one-sided "
+            f"permutation p in the claim's direction, p_against: in the other, p_min: the smallest either can be (1/C(n+m, n): "
+            f"0.05 at 3 against 3 seeds, 0.004 at 5 against 5); every decision one-sided at {ALPHA:g} (each side of the 95% "
+            f"interval, and the p); poi: probability of improvement, U/(n m); size: ours minus the claim's line; seeds_needed: "
+            f"seeds (per side) for 80% power at {ALPHA:g} if the truth were what we observe; low n: fewer than {LOW_N} seeds; "
+            f"seeds split: a cell's seeds fall into two groups beyond evaluation noise (their values listed), where no interval "
+            f"from few seeds holds its 95% (docs/statistics.md). `also`: the claim's second measure, judged by the same rule, "
+            f"beside.\n"
         )
     parts += ["### Results over seeds\n", to_markdown(aggregate, agg_cols)]
+    parts.append(
+        "mean's interval by `method` (+cp: no narrower than the Clopper-Pearson interval of the pooled evaluation episodes, "
+        "`episodes` of them; returns and progress have no such floor: their per-episode spread is not stored); robust: a "
+        "distribution-free interval (dkw) that holds for any spread of seeds, split ones included; split: the seeds fall into "
+        "two groups beyond evaluation noise.\n"
+    )
     if effects := against_baseline(er, LAYOUTS[exp.judged_as].baseline if exp.judged_as in LAYOUTS else None):
         parts.append(effects)
     bad = [r for r in er.runs if r.status != "complete"]
@@ -204,6 +253,7 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
 
 def report_experiment(root: Path, exp: Experiment, profile: str | None = None, claims: list[Claim] | None = None) -> list[Verdict]:
     """Write the experiment's tables, figure and REPORT.md section; returns the claims' verdicts."""
+    claims = experiment_claims(exp, claims)  # validated before anything is written
     store = Store(root)
     er = experiment_runs(root, exp, profile)
     name = exp.report_name(er.profile)
@@ -217,8 +267,7 @@ def report_experiment(root: Path, exp: Experiment, profile: str | None = None, c
     pairs = pair_rows(er)
     atomic_write_text(tables / "pairs.csv", to_csv(pairs, PAIR_COLUMNS))
     atomic_write_text(tables / "pairs.md", to_markdown(pairs, PAIR_COLUMNS))
-    claims = load_claims() if claims is None else claims
-    verdicts = [judge(c, er) for c in claims if c.experiment == exp.judged_as]
+    verdicts = [judge(c, er) for c in claims]
     atomic_write_text(tables / "claims.csv", to_csv(claim_rows(verdicts), CLAIM_COLUMNS))
     atomic_write_text(tables / "claims.md", to_markdown(claim_rows(verdicts), CLAIM_COLUMNS))
     # the thesis's plotted measure of a cell, where a claim judges it on one beside a second (`also`)
@@ -229,15 +278,38 @@ def report_experiment(root: Path, exp: Experiment, profile: str | None = None, c
     return verdicts
 
 
+def verdict_summary(root: Path) -> str:
+    """REPORT.md's verdict summary: per experiment (report) and figure, how many claims got each
+    verdict, from every DIR/tables/*/claims.csv; '' when none has a claim."""
+    rows = []
+    for path in sorted((root / "tables").glob("*/claims.csv")):
+        with path.open(newline="", encoding="utf-8") as f:
+            claims = list(csv.DictReader(f))
+        by_figure: dict[str, Counter[str]] = {}
+        for c in claims:
+            by_figure.setdefault(c["figure"], Counter())[c["verdict"]] += 1
+        for figure, counts in by_figure.items():
+            rows.append({"report": path.parent.name, "figure": figure} | {v: counts[v] for v in VERDICTS})
+    if not rows:
+        return ""
+    return (
+        "## Verdicts\n\nClaims per report and figure by verdict (the rules: docs/statistics.md).\n\n"
+        + to_markdown(rows, ["report", "figure", *VERDICTS])
+        + "\n"
+    )
+
+
 def write_report_md(root: Path) -> Path:
     """DIR/REPORT.md: every experiment's section found under DIR/tables, in name order."""
     sections = sorted((root / "tables").glob("*/report.md"))
     head = (
         "# rrlbench report\n\nBuilt by `rrlbench report` from the runs in this results folder only. Intervals: 95% over "
         "seeds, made to hold that coverage at few seeds: Student-t for a mean, Welch for a difference of means (with an exact "
-        "permutation p-value), trimmed-t (Tukey-McLaughlin) for the IQM (interquartile mean); a percentile bootstrap only "
-        f"from {BOOTSTRAP_MIN_N} runs a side. Claims and their rules: `baselines/thesis.toml`.\n"
+        "permutation p-value), each no narrower than the exact interval of the pooled evaluation episodes where the measure "
+        "is a rate of episodes; trimmed-t (Tukey-McLaughlin) for the IQM (interquartile mean); a distribution-free interval "
+        f"beside (it holds where seeds split); a percentile bootstrap only from {BOOTSTRAP_MIN_N} runs a side. Every decision "
+        f"is one-sided at {ALPHA:g}. Claims and their rules: `baselines/thesis.toml`, docs/statistics.md.\n"
     )
-    text = head + "\n" + "\n".join(s.read_text(encoding="utf-8") for s in sections)
+    text = head + "\n" + verdict_summary(root) + "\n".join(s.read_text(encoding="utf-8") for s in sections)
     atomic_write_text(root / "REPORT.md", text)
     return root / "REPORT.md"

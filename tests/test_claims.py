@@ -1,5 +1,7 @@
 """harness.claims on hand-made runs: the thesis's measure and the second one beside it, a compared
-cell's own measure, the permutation p, `low n`, and budgets held in the claim's unit only."""
+cell's own measure, the permutation p at the verdict's own level, `low n`, budgets held in the
+claim's unit only, every verdict of the vocabulary (with its direction), the seeds needed, the
+floor from the evaluation episodes, and an experiment file's own claims."""
 
 from __future__ import annotations
 
@@ -7,14 +9,18 @@ import math
 
 import pytest
 
-from harness.claims import Claim, judge, load_claims, parse_claims, readings
+from harness.claims import BELOW, VERDICTS, Claim, experiment_claims, judge, load_claims, parse_claims, readings
 from harness.errors import InputError
 from harness.results import ExperimentRuns, Run
 from harness.spec import load_experiment
+from harness.stats import ALPHA
 
 
-def run(algorithm: str, reward: str, seed: int, summary: dict, budget: tuple[str, int] = ("episodes", 7500)) -> Run:
+def run(
+    algorithm: str, reward: str, seed: int, summary: dict, budget: tuple[str, int] = ("episodes", 7500), eval_episodes: int | None = None
+) -> Run:
     spec = {"algorithm": algorithm, "env": "fetch-pick-place", "reward": reward, "seed": seed, budget[0]: budget[1]}
+    spec |= {"eval_episodes": eval_episodes} if eval_episodes else {}
     return Run(f"{algorithm}_{reward}_s{seed}", spec, "complete", summary)
 
 
@@ -52,19 +58,25 @@ E2E = [run("bc-e2e", "sparse", s, {"success_rate": v}, ("episodes", 20000)) for 
 def test_the_verdict_follows_the_plotted_measure_with_the_second_beside():
     v = judge(claim('threshold = 0.6\nalso = "success_rate"'), store(SEPARATE))
     assert (v.verdict, v.ours.mean, v.ours.method, v.ours.n) == ("reproduced", 1.0, "t", 3)
-    assert v.also is not None and v.also.verdict == "not reproduced" and v.also.ours.mean == pytest.approx(0.01)
+    assert v.also is not None and v.also.verdict == BELOW and v.also.ours.mean == pytest.approx(0.01)
     assert v.caveat == "low n"  # 3 seeds
 
 
-def test_a_compared_cell_is_judged_on_its_own_measure_with_the_permutation_p():
+def test_a_compared_cell_is_judged_on_its_own_measure_with_the_permutation_p_at_the_same_level():
+    """The Welch interval clears the margin at 3 against 3 seeds, but the exact test cannot go below
+    0.05 there, above the verdict's one-sided 0.025: underpowered, until 4 seeds a side."""
     c = claim('than = { algorithm = "bc-e2e", reward = "sparse", metric = "success_rate" }\nmargin = 0.2', rule="greater")
     v = judge(c, store(SEPARATE + E2E))
-    assert v.verdict == "reproduced" and v.ours.mean == pytest.approx(0.4) and v.ours.method == "welch"
+    assert v.verdict == "underpowered" and v.ours.mean == pytest.approx(0.4) and v.ours.method == "welch" and v.ours.low > 0.2
     assert (v.ours.p, v.ours.p_min) == (pytest.approx(0.05), pytest.approx(0.05))
-    assert "permutation p = 0.05 (the smallest possible at these seeds)" in v.why
-    assert v.poi.mean == 1.0  # every separate run beats every e2e run
+    assert "the exact test's smallest p at 3 seeds is 0.05, above 0.025" in v.why
+    assert v.poi.mean == 1.0 and v.needed == 4  # every separate run beats every e2e run; 4 a side let the exact test pass
+    four = [run("bc-separate", "sparse", s, {"retract_success": 1.0}) for s in range(4)]
+    e2e4 = E2E + [run("bc-e2e", "sparse", 3, {"success_rate": 0.61}, ("episodes", 20000))]
+    v4 = judge(c, store(four + e2e4))
+    assert v4.verdict == "reproduced" and v4.ours.p <= ALPHA and "exact p 0.0143 <= 0.025" in v4.why
     without = judge(claim('than = { algorithm = "bc-e2e", reward = "sparse" }\nmargin = 0.2', rule="greater"), store(SEPARATE + E2E))
-    assert without.verdict == "inconclusive" and "0 complete run(s) with retract_success" in without.why  # e2e has no stages
+    assert without.verdict == "not run" and "has no complete run with retract_success" in without.why  # e2e has no stages
 
 
 def test_five_seeds_carry_no_low_n():
@@ -78,7 +90,8 @@ def test_a_reference_budgeted_in_episodes_does_not_make_a_steps_claim_short():
 
     def mario(algorithm: str, reward: str, budget: dict) -> list[Run]:
         spec = {"algorithm": algorithm, "env": "mario-1-1", "reward": reward, **budget}
-        return [Run(f"{algorithm}{s}", spec | {"seed": s}, "complete", {"progress_mean": v}) for s, v in enumerate([0.2, 0.21, 0.22])]
+        values = [0.2, 0.21, 0.22, 0.23, 0.24]
+        return [Run(f"{algorithm}{s}", spec | {"seed": s}, "complete", {"progress_mean": v}) for s, v in enumerate(values)]
 
     a3c, rnd = mario("a3c", "sparse", {"steps": 10_000_000}), mario("random", "none", {"episodes": 100})
     er = ExperimentRuns(load_experiment("fig11"), "thesis", a3c + rnd, "run id", [r.cell for r in (a3c[0], rnd[0])])
@@ -143,9 +156,10 @@ def test_a_claim_restated_with_another_reading_says_which_reading_the_numbers_su
     claims = parse_claims(RESTATED.format(algorithm="ddpg-her", rule="at_least", restates="a"), "test")
     rl = [run("ddpg-her", "sparse", s, {"success_rate": v}, ("episodes", 20000)) for s, v in enumerate([0.0, 0.01, 0.02])]
     verdicts = [judge(c, store(E2E + rl)) for c in claims]
-    assert [v.verdict for v in verdicts] == ["reproduced", "not reproduced"]
+    assert [v.verdict for v in verdicts] == ["reproduced", BELOW]
     assert readings(verdicts) == (
-        "Claims judged under two readings of one cell: read as `bc-e2e`: 1 reproduced (a); read as `ddpg-her`: 1 not reproduced (b). "
+        "Claims judged under two readings of one cell: read as `bc-e2e`: 1 reproduced (a); "
+        "read as `ddpg-her`: 1 contradicted (ours below) (b). "
         "A reading is supported when every claim read that way is reproduced: the numbers support reading it as `bc-e2e`."
     )
     assert readings(verdicts[:1]) == ""  # nothing restated
@@ -182,9 +196,186 @@ def test_a_run_longer_than_the_claim_is_judged_on_its_curve_at_the_budget(tmp_pa
     curve = [(0, 0.0), (5000, 0.01), (7400, 0.02), (10000, 0.7), (20000, 0.8)]
     c = claim("threshold = 0.6", metric="success_rate", algorithm="bc-e2e")
     v = judge(c, store([long_run(s, curve) for s in range(3)]))
-    assert v.verdict == "not reproduced" and v.ours.mean == pytest.approx(0.02), v.why
+    assert v.verdict == BELOW and v.ours.mean == pytest.approx(0.02), v.why
     assert "bc-e2e read at 7500 episodes on the curves of its 20000-episodes runs" in v.why
     # a run of the claim's own budget, and one that stopped (its schedule done) before it, give their summaries
     for episodes, stop in ((7500, curve[:3] + [(7500, 0.9)]), (20000, curve[:2] + [(6000, 0.9)])):
         v = judge(c, store([long_run(s, stop, episodes) for s in range(3)]))
         assert v.ours.mean == pytest.approx(0.9) and "read at" not in v.why
+
+
+# ---------------------------------------------------------------- the verdict vocabulary, one rule each
+
+
+def fetch(algorithm: str, values: list[float], episodes: int | None = 100, budget: int = 7500) -> list[Run]:
+    """Runs of one cell whose success rates (and retract successes) are `values`, each from `episodes` evaluation episodes."""
+    return [
+        run(algorithm, "sparse", s, {"success_rate": v, "retract_success": v}, ("episodes", budget), episodes) for s, v in enumerate(values)
+    ]
+
+
+GREATER = 'than = { algorithm = "bc-e2e", reward = "sparse" }'
+
+
+@pytest.mark.parametrize(
+    ("rule", "extra", "ours", "theirs", "verdict", "size"),
+    [
+        ("at_least", "threshold = 0.6", [0.9, 0.92, 0.94], None, "reproduced", 0.32),
+        ("at_least", "threshold = 0.6", [0.1, 0.12, 0.14], None, BELOW, -0.48),
+        ("at_most", "threshold = 0.6", [0.95, 1.0, 1.0, 0.99, 0.94], None, "contradicted (ours above)", 0.376),  # fig12 i
+        ("at_least", "threshold = 0.6", [0.3, 0.6, 0.9], None, "underpowered", 0.0),
+        ("value", "tolerance = 0.1", [0.1, 0.12, 0.14], None, BELOW, -0.38),
+        ("value", "tolerance = 0.1", [0.95, 0.96, 0.97], None, "contradicted (ours above)", 0.26),
+        ("greater", GREATER + "\nequivalence = 0.1", [0.0, 0.06, 0.03], [0.0, 0.06, 0.03], "equivalent", 0.0),  # gripper-scripted
+        ("greater", GREATER, [0.0, 0.06, 0.03], [0.0, 0.06, 0.03], "underpowered", 0.0),  # no bound stated: no equivalence
+        ("greater", GREATER, [0.0, 0.01, 0.0, 0.02], [0.6, 0.61, 0.62, 0.6], BELOW, -0.6),
+        ("greater", GREATER, [0.0, 0.01, 0.0], [0.6, 0.61, 0.62], "underpowered", -0.6066666666666667),  # 3 vs 3: p >= 0.05
+        ("not_greater", GREATER + "\nmargin = 0.05", [0.6, 0.61, 0.62, 0.6], [0.0, 0.01, 0.0, 0.02], "contradicted (ours above)", 0.55),
+        ("not_greater", GREATER + "\nmargin = 0.05", [0.0, 0.01, 0.0, 0.02], [0.6, 0.61, 0.62, 0.6], "reproduced", -0.65),
+    ],
+)
+def test_each_verdict_has_one_rule_and_says_which_way(rule, extra, ours, theirs, verdict, size):
+    c = claim(extra, metric="success_rate", rule=rule)
+    runs = fetch("bc-separate", ours) + (fetch("bc-e2e", theirs) if theirs else [])
+    v = judge(c, store(runs))
+    assert v.verdict == verdict and verdict in VERDICTS, v.why
+    assert v.size == pytest.approx(size, abs=1e-9)
+    if rule in ("greater", "not_greater"):  # one level: a reproduced / contradicted comparison has its exact p at ALPHA
+        assert (v.ours.p <= ALPHA) == (verdict == "reproduced") or verdict != "reproduced"
+        assert verdict not in ("reproduced", BELOW, "contradicted (ours above)") or min(v.ours.p, v.p_against) <= ALPHA
+        assert v.ours.low <= v.ours.high and v.values[1] == tuple(theirs)
+
+
+def test_the_p_shown_is_the_claim_s_own_direction():
+    """not_greater claims ours at or below the margin: its p tests that side (small when reproduced),
+    p_against the other; a greater claim's p tests ours above."""
+    ng = claim(GREATER + "\nmargin = 0.05", metric="success_rate", rule="not_greater")
+    v = judge(ng, store(fetch("bc-separate", [0.0, 0.01, 0.0, 0.02]) + fetch("bc-e2e", [0.6, 0.61, 0.62, 0.6])))
+    assert v.verdict == "reproduced" and v.ours.p == pytest.approx(1 / 70) and v.p_against == pytest.approx(1.0)
+    g = claim(GREATER, metric="success_rate", rule="greater")
+    v = judge(g, store(fetch("bc-separate", [0.6, 0.61, 0.62, 0.6]) + fetch("bc-e2e", [0.0, 0.01, 0.0, 0.02])))
+    assert v.verdict == "reproduced" and v.ours.p == pytest.approx(1 / 70) and v.p_against == pytest.approx(1.0)
+
+
+def test_no_flags_in_the_episodes_is_no_zero_width_interval():
+    """fig11-lite's MountainCar: 0 flags in 5 x 10 episodes against random's 0 in 5 x 100. The
+    interval holds Newcombe's [-0.007, 0.071], so a margin of 0.05 is not cleared: underpowered,
+    not reproduced from [0, 0]; and "ICM learns" is underpowered, not contradicted."""
+    fails = claim(GREATER + "\nmargin = 0.05", metric="success_rate", rule="not_greater")
+    learner, rnd = fetch("bc-separate", [0.0] * 5, episodes=10), fetch("bc-e2e", [0.0] * 5, episodes=100)
+    v = judge(fails, store(learner + rnd))
+    assert v.verdict == "underpowered" and v.ours.method == "welch+cp" and v.ours.high == pytest.approx(0.0711, abs=1e-4)
+    assert v.needed is not None and v.needed > 5  # more seeds' episodes would bring the floor under 0.05
+    learns = judge(claim(GREATER, metric="success_rate", rule="greater"), store(learner + rnd))
+    assert learns.verdict == "underpowered" and learns.needed is None  # no effect seen to plan for
+    alone = judge(claim("threshold = 0.05", metric="success_rate", rule="at_most"), store(learner))
+    assert alone.ours.high == pytest.approx(0.0711, abs=1e-4) and alone.verdict == "underpowered"
+
+
+def test_not_run_and_too_few_seeds():
+    c = claim(GREATER, metric="success_rate", rule="greater")
+    v = judge(c, store(fetch("bc-separate", [0.5, 0.6])))
+    assert v.verdict == "not run" and "no bc-e2e (sparse) runs" in v.why
+    missing = [Run(f"m{s}", {"algorithm": "bc-e2e", "env": "fetch-pick-place", "reward": "sparse", "seed": s}, "missing") for s in range(3)]
+    v = judge(c, store(fetch("bc-separate", [0.5, 0.6]) + missing))
+    assert v.verdict == "not run" and "(3 missing)" in v.why
+    few = judge(claim("threshold = 0.5\nmin_seeds = 3", metric="success_rate"), store(fetch("bc-separate", [0.5, 0.6])))
+    assert few.verdict == "underpowered" and "needs 3" in few.why
+
+
+def test_a_reaches_claim_says_when_ours_exceeds_the_thesis():
+    c = claim("threshold = 0.45\nearly = true", metric="success_rate", algorithm="bc-separate")  # thesis 0.6
+    v = judge(c, store(fetch("bc-separate", [1.0, 1.0, 1.0], budget=5000)))
+    assert v.verdict == "reproduced" and v.exceeds and "ours exceeds the thesis's 0.6 (interval low 0.988)" in v.why
+    assert v.ours.low == pytest.approx(0.9878, abs=1e-4)  # 300 of 300 episodes: not the point [1, 1]
+    shipped = {c.id: c for c in load_claims()}
+    for cid in ("fig12-e2e-60", "e2e-ablation-phase-input-replay-60", "fig11-curiosity-30"):
+        assert shipped[cid].rule == "at_least" and shipped[cid].early, cid
+
+
+def test_split_seeds_are_flagged_with_their_values():
+    c = claim(GREATER, metric="success_rate", rule="greater")
+    v = judge(c, store(fetch("bc-separate", [0.21, 0.33, 0.83]) + fetch("bc-e2e", [0.0, 0.06, 0.03])))
+    assert v.caveat == "low n; seeds split: bc-separate 0.21 0.33 0.83"
+    assert v.values == ((0.21, 0.33, 0.83), (0.0, 0.06, 0.03))
+
+
+# ---------------------------------------------------------------- an experiment file's own claims
+
+OWN = """
+name = "my-fig12"
+claims_file = "more-claims.toml"
+description = "a user's paper's two claims: one in the experiment file, one in a claims file beside it"
+seeds = 3
+[[grid]]
+algorithms = ["bc-separate", "bc-e2e"]
+env = "fetch-pick-place"
+rewards = ["sparse"]
+[profiles.quick]
+episodes = 7500
+
+[[claims]]
+id = "mine-separate-90"
+section = "mine"
+figure = "my paper, Fig. 1"
+text = "separate reaches 90%"
+algorithm = "bc-separate"
+reward = "sparse"
+metric = "success_rate"
+plotted = "success rate"
+budget = { episodes = 7500 }
+rule = "at_least"
+thesis = 0.9
+threshold = 0.9
+"""
+
+MORE = """
+[[claims]]
+id = "mine-beats-e2e"
+section = "mine"
+figure = "my paper, Fig. 2"
+text = "separate beats e2e"
+algorithm = "bc-separate"
+reward = "sparse"
+metric = "success_rate"
+plotted = "success rate"
+budget = { episodes = 7500 }
+rule = "greater"
+than = { algorithm = "bc-e2e", reward = "sparse" }
+thesis = "> e2e"
+"""
+
+
+def test_an_experiment_file_outside_the_package_carries_claims_of_its_own(tmp_path):
+    (tmp_path / "my.toml").write_text(OWN)
+    (tmp_path / "more-claims.toml").write_text(MORE)
+    exp = load_experiment(str(tmp_path / "my.toml"))
+    claims = experiment_claims(exp)
+    assert [c.id for c in claims] == ["mine-separate-90", "mine-beats-e2e"]
+    # judged on a built-in's claims as well (`claims = "fig12"`: then no [[claims]] tables, TOML has one `claims`)
+    beside = OWN.split("[[claims]]")[0].replace('claims_file = "more-claims.toml"', 'claims = "fig12"\nclaims_file = "more-claims.toml"')
+    (tmp_path / "thesis-too.toml").write_text(beside.replace('"my-fig12"', '"my-fig12b"'))
+    both = experiment_claims(load_experiment(str(tmp_path / "thesis-too.toml")))
+    assert {c.experiment for c in both} == {"fig12", "my-fig12b"} and both[-1].id == "mine-beats-e2e"
+    cells = list(dict.fromkeys(r.cell for r in fetch("bc-separate", [0.95] * 4) + fetch("bc-e2e", [0.0] * 4)))
+    er = ExperimentRuns(
+        exp, "quick", fetch("bc-separate", [0.95, 0.96, 0.97, 0.98]) + fetch("bc-e2e", [0.0, 0.01, 0.02, 0.0]), "run id", cells
+    )
+    verdicts = {c.id: judge(c, er) for c in claims if c.experiment == "my-fig12"}
+    assert verdicts["mine-separate-90"].verdict == "reproduced" and verdicts["mine-beats-e2e"].verdict == "reproduced"
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (('rule = "at_least"', 'rule = "most"'), "rule 'most'"),
+        (("threshold = 0.9", "treshold = 0.9"), "unknown key 'treshold'"),
+        (('algorithm = "bc-separate"\nreward', 'algorithm = "bc-sequential"\nreward'), "no cell of experiment my-fig12"),
+        (('section = "mine"', 'experiment = "fig12"\nsection = "mine"'), "its claims judge 'my-fig12'"),
+    ],
+)
+def test_an_experiment_file_s_claims_are_validated_like_the_thesis_s(tmp_path, change, message):
+    (tmp_path / "my.toml").write_text(OWN.replace(*change, 1))
+    (tmp_path / "more-claims.toml").write_text(MORE)
+    with pytest.raises(InputError, match=message):
+        experiment_claims(load_experiment(str(tmp_path / "my.toml")))

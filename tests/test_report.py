@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from synth import SYNTHETIC_FIG11, fetch_rows, fig11_store, mario_rows, write_ru
 
 from conftest import cli, tree_digest
 from harness import registry
-from harness.claims import CLAIM_COLUMNS, Claim, judge, load_claims, parse_claims
+from harness.claims import BELOW, CLAIM_COLUMNS, Claim, judge, load_claims, parse_claims
 from harness.errors import InputError
 from harness.figures import LAYOUTS
 from harness.report import AGGREGATE_COLUMNS, PAIR_COLUMNS, PER_RUN_FIRST, PER_RUN_LAST
@@ -80,21 +81,36 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
         "0.5",
         "0",  # -0.245, cut to the rate's range
         "1",
-        "t",
+        "t+cp",  # no narrower than the pooled episodes allow (2 a seed in the smoke profile)
         "0.5",
         "0.2 0.5 0.8",
     )
     e2e = agg[("bc-e2e", "success_rate")]
-    assert (e2e["ci_low"], e2e["ci_high"], e2e["iqm_method"]) == ("0.5503", "0.6497", "trimmed-t")
+    floor = sp.binomtest(4, 6).proportion_ci(method="exact")  # 0.58, 0.6, 0.62 of 2 episodes each: 4 of 6
+    assert (float(e2e["ci_low"]), float(e2e["ci_high"])) == pytest.approx((floor.low, floor.high), rel=1e-9)  # full precision
+    assert e2e["iqm_method"] == "trimmed-t" and len(e2e["ci_low"]) > 8
+    assert e2e["episodes"] == "6" and e2e["robust_method"] == "dkw" and e2e["split"] == ""
+    assert (root / "tables" / "fig12" / "aggregate.md").read_text().count(f"| {floor.low:.4g} |") >= 1  # printed rounded
     pairs = {(r["a"], r["b"]): r for r in read(tables / "pairs.csv")}
     pair = pairs[("bc-e2e (sparse)", "bc-sequential (sparse)")]  # 0.58, 0.6, 0.62 against 0, 0, 0
-    assert (pair["difference"], pair["diff_method"], pair["p_value"], pair["p_min"], pair["poi"]) == ("0.6", "welch", "0.05", "0.05", "1")
+    assert (pair["difference"], pair["diff_method"], pair["p_value"], pair["p_min"], pair["poi"]) == (
+        "0.6",
+        "welch+cp",
+        "0.05",
+        "0.05",
+        "1",
+    )
     assert pair["poi_low"] == ""  # 3 runs a side: no bootstrap interval
     sep = agg[("bc-separate", "success_rate")]
-    assert (sep["n_seeds"], sep["mean"], sep["n_failed"], sep["n_missing"]) == ("2", "0.15", "1", "0")
+    assert (sep["n_seeds"], sep["mean"], sep["n_failed"], sep["n_missing"]) == ("2", repr((0.1 + 0.2) / 2), "1", "0")  # full precision
     assert "s2 failed (RuntimeError: boom)" in sep["not_complete"]
     frz = agg[("bc-separate-freeze", "success_rate")]
-    assert (frz["n_seeds"], frz["n_missing"], frz["ci_low"], frz["ci_high"]) == ("2", "1", "1", "1")
+    assert (frz["n_seeds"], frz["n_missing"], float(frz["ci_low"]), frz["ci_high"]) == (
+        "2",
+        "1",
+        pytest.approx(0.025**0.25),
+        "1",
+    )  # 4 of 4 episodes
     assert "s2 missing" in frz["not_complete"]
     runs = read(tables / "per_run.csv")
     assert len(runs) == 18 and list(runs[0])[: len(PER_RUN_FIRST)] == list(PER_RUN_FIRST)
@@ -112,6 +128,7 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     # Every thesis claim is judged; at 8 episodes against the thesis's budgets most cannot be decided.
     claims = {r["claim"]: r for r in read(tables / "claims.csv")}
     assert claims["fig12-e2e-60"]["verdict"] == "inconclusive at this budget"
+    assert "| Fig. 12 iii |" in text and "| report | figure | reproduced |" in text  # the verdict summary, per figure
     assert "bc-e2e ran 8 episodes, the claim is about 20000 episodes" in claims["fig12-e2e-60"]["why"]
     # e2e read both ways: each restated claim judged beside its original, and which reading the numbers support
     assert "ddpg-her ran 8 episodes, the claim is about 20000 episodes" in claims["fig12-e2e-60-ddpg-her"]["why"]
@@ -151,32 +168,46 @@ def claim(id: str, algorithm: str, rule: str, extra: str, budget: int = 8) -> Cl
 @pytest.mark.parametrize(
     ("c", "verdict"),
     [
-        (claim("value-in", "bc-e2e", "value", "tolerance = 0.15"), "reproduced"),  # [0.5, 0.7] inside [0.45, 0.75]
-        (claim("value-out", "bc-sequential", "value", "tolerance = 0.15"), "not reproduced"),  # [0, 0]
-        (claim("value-edge", "bc-sequential-freeze", "value", "tolerance = 0.15"), "inconclusive"),  # [0.2, 0.8]
+        (claim("value-in", "bc-e2e", "value", "tolerance = 0.15"), "reproduced"),  # [0.55, 0.65] inside [0.45, 0.75]
+        (claim("value-out", "bc-sequential", "value", "tolerance = 0.15"), BELOW),  # [0, 0]
+        (claim("value-edge", "bc-sequential-freeze", "value", "tolerance = 0.15"), "underpowered"),  # [0, 1]
         (claim("least", "bc-e2e", "at_least", "threshold = 0.5"), "reproduced"),
-        (claim("least-no", "bc-sequential", "at_least", "threshold = 0.5"), "not reproduced"),
+        (claim("least-no", "bc-sequential", "at_least", "threshold = 0.5"), BELOW),
         (claim("most", "bc-sequential", "at_most", "threshold = 0.1"), "reproduced"),
-        (claim("most-no", "bc-e2e", "at_most", "threshold = 0.1"), "not reproduced"),
-        (claim("gt", "bc-e2e", "greater", 'than = { algorithm = "bc-sequential", reward = "sparse" }\nmargin = 0.4'), "reproduced"),
-        (claim("gt-no", "bc-sequential", "greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "not reproduced"),
-        (claim("gt-?", "bc-sequential-freeze", "greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "inconclusive"),
-        (claim("ng", "bc-sequential", "not_greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "reproduced"),
-        (claim("ng-no", "bc-e2e", "not_greater", 'than = { algorithm = "bc-sequential", reward = "sparse" }'), "not reproduced"),
+        (claim("most-no", "bc-e2e", "at_most", "threshold = 0.1"), "contradicted (ours above)"),
+        # 3 against 3 seeds: the Welch interval clears the line, but the exact test's p cannot go below 0.05 > 0.025
+        (claim("gt", "bc-e2e", "greater", 'than = { algorithm = "bc-sequential", reward = "sparse" }\nmargin = 0.4'), "underpowered"),
+        (claim("gt-no", "bc-sequential", "greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "underpowered"),
+        (claim("gt-?", "bc-sequential-freeze", "greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "underpowered"),
+        (claim("ng", "bc-sequential", "not_greater", 'than = { algorithm = "bc-e2e", reward = "sparse" }'), "underpowered"),
+        (claim("ng-no", "bc-e2e", "not_greater", 'than = { algorithm = "bc-sequential", reward = "sparse" }'), "underpowered"),
         (claim("budget", "bc-e2e", "value", "tolerance = 0.15", budget=20000), "inconclusive at this budget"),
         (claim("early", "bc-e2e", "at_least", "threshold = 0.5\nearly = true", budget=20000), "reproduced"),
         (claim("early-no", "bc-sequential", "at_least", "threshold = 0.5\nearly = true", budget=20000), "inconclusive at this budget"),
-        (claim("one-seed", "bc-separate", "value", "tolerance = 0.15\nmin_seeds = 3"), "inconclusive"),  # 2 of 3 complete
+        (claim("one-seed", "bc-separate", "value", "tolerance = 0.15\nmin_seeds = 3"), "underpowered"),  # 2 of 3 complete
+        (claim("no-runs", "bc-e2e", "greater", 'than = { algorithm = "bc-e2e:x", reward = "sparse" }'), "not run"),
     ],
     ids=lambda x: x.id if isinstance(x, Claim) else x,
 )
 def test_claim_judged_each_way(tmp_path_factory, c, verdict):
+    """Each rule on the intervals over seeds alone: the smoke runs' 2 evaluation episodes a seed are
+    left out here (with them every interval is as wide as 6 episodes allow, test_smoke_episodes_floor)."""
     root = tmp_path_factory.getbasetemp() / "claims-store"
     if not root.exists():
         fig12_store(root)
     er = experiment_runs(root, load_experiment("fig12"))
     assert er.profile == "smoke" and er.matched_by == "run id"
-    assert judge(c, er).verdict == verdict
+    runs = [dataclasses.replace(r, spec={k: v for k, v in r.spec.items() if k != "eval_episodes"}) for r in er.runs]
+    assert judge(c, dataclasses.replace(er, runs=runs)).verdict == verdict
+
+
+def test_smoke_episodes_floor(tmp_path):
+    """With the smoke runs' 2 evaluation episodes a seed, bc-e2e's 0.58, 0.6, 0.62 are 7 of 12
+    successes at most: the interval holds Clopper-Pearson's of the pooled episodes, not [0.55, 0.65]."""
+    er = experiment_runs(fig12_store(tmp_path / "res"), load_experiment("fig12"))
+    v = judge(claim("least", "bc-e2e", "at_least", "threshold = 0.5"), er)
+    assert v.verdict == "underpowered" and v.ours.method == "t+cp"
+    assert (v.ours.low, v.ours.high) == pytest.approx(sp.binomtest(4, 6).proportion_ci(method="exact")[:2])
 
 
 def test_claims_file_is_validated():
@@ -198,17 +229,20 @@ def test_fig11_report_against_random(tmp_path):
     done = cli("report", str(SYNTHETIC_FIG11), "--results", str(root))
     assert done.returncode == 0, done.stderr
     claims = {r["claim"]: r for r in read(root / "tables" / "synthetic-fig11" / "claims.csv")}
-    expected = {
-        "fig11-a3c-dense-learns": "reproduced",
-        "fig11-a3c-degrades": "reproduced",
-        "fig11-a3c-sparse-fails": "reproduced",  # Welch [-0.023, 0.023] against random, margin 0.05
-        "fig11-icm-dense-learns": "reproduced",
-        "fig11-icm-sparse-learns": "reproduced",
-        "fig11-icm-beats-a3c-sparse": "reproduced",
-        "fig11-curiosity-30": "not reproduced",  # best progress [0.55, 0.65] against 0.3 +- 0.1
-        "fig11-curiosity-beats-random": "reproduced",
-    }
+    # 3 seeds a cell: every Welch interval clears its line, but no exact test at 3 against 3 can go
+    # below 0.05, above the verdicts' one-sided 0.025: underpowered, with 4 seeds a side needed
+    expected = dict.fromkeys(
+        (
+            "fig11-a3c-dense-learns", "fig11-a3c-degrades", "fig11-a3c-sparse-fails", "fig11-icm-dense-learns",
+            "fig11-icm-sparse-learns", "fig11-icm-beats-a3c-sparse", "fig11-curiosity-beats-random",
+        ),
+        "underpowered",
+    )  # fmt: skip
+    expected["fig11-curiosity-30"] = "reproduced"  # best progress [0.55, 0.65]: at least 0.3 less its 0.1, above the thesis's 0.3
     assert {k: v["verdict"] for k, v in claims.items()} == expected
+    assert all(claims[k]["seeds_needed"] == "4" for k in expected if k != "fig11-curiosity-30")
+    assert float(claims["fig11-a3c-sparse-fails"]["ci_high"]) < 0.05 and claims["fig11-a3c-sparse-fails"]["p_min"] == "0.05"
+    assert "ours exceeds the thesis's 0.3" in claims["fig11-curiosity-30"]["why"]
     agg = {(r["algorithm"], r["reward"], r["metric"]): r for r in read(root / "tables" / "synthetic-fig11" / "aggregate.csv")}
     assert agg[("random", "none", "progress_mean")]["mean"] == "0.21"
     assert agg[("a3c", "dense", "progress_mean")]["budget_unit"] == "steps"
@@ -273,7 +307,8 @@ def test_cortex_report_judges_the_public_code_claims_and_draws_both_rewards(tmp_
     assert done.returncode == 0, done.stderr
     claims = {r["claim"]: r for r in read(root / "tables" / "cortex" / "claims.csv")}
     assert {k: v["verdict"] for k, v in claims.items()} == {
-        "cortex-dense-98": "reproduced",  # t [0.955, 1] >= 0.88, and early counts
+        # t [0.955, 1] >= 0.88, but from 3 seeds' few smoke episodes the floor holds 0.88: not reproduced early
+        "cortex-dense-98": "inconclusive at this budget",
         "cortex-sparse-90": "inconclusive at this budget",  # t [0.35, 0.85] holds 0.8 after 4 of 9000 episodes
         "cortex-e2e-25": "inconclusive at this budget",  # e2e's 4 smoke episodes, not the claim's 20000
     }
@@ -351,3 +386,30 @@ def test_an_experiment_whose_every_profile_reports_apart_prints_each_section_onc
     assert done.returncode == 0, done.stderr
     assert [x for x in done.stdout.splitlines() if x in ("apart:", "apart-long:")] == ["apart-long:"]
     assert (root / "REPORT.md").read_text().count("## apart-long\n") == 1
+
+
+def test_a_user_experiment_file_outside_the_repository_with_claims_of_its_own_is_judged(tmp_path):
+    """A user's experiment (their own paper's claims, one inline and one in a claims file beside it)
+    gets the same verdicts as the thesis's, without editing the package."""
+    from test_claims import MORE, OWN
+
+    user = tmp_path / "elsewhere"
+    user.mkdir()
+    (user / "my.toml").write_text(OWN)
+    (user / "more-claims.toml").write_text(MORE)
+    exp, reg, root = load_experiment(str(user / "my.toml")), registry.load(), tmp_path / "res"
+    values = {"bc-separate": [0.95, 0.96, 0.97, 0.98], "bc-e2e": [0.0, 0.01, 0.02, 0.0]}
+    for template in exp.runs("quick", seeds=4):
+        spec = resolve(template, reg)[0]
+        v = values[spec.algorithm][spec.seed]
+        stages = ["e2e"] * 2 if spec.algorithm == "bc-e2e" else STAGES[:2]
+        write_run(root, spec, fetch_rows([0.0, v], stages=stages), {"success_rate": v, "retract_success": v})
+    done = cli("report", str(user / "my.toml"), "--profile", "quick", "--results", str(root))
+    assert done.returncode == 0, done.stderr
+    claims = {r["claim"]: r for r in read(root / "tables" / "my-fig12" / "claims.csv")}
+    assert claims["mine-separate-90"]["verdict"] == "reproduced" and claims["mine-beats-e2e"]["verdict"] == "reproduced"
+    assert claims["mine-beats-e2e"]["p_value"] == repr(1 / 70) and claims["mine-beats-e2e"]["method"] == "welch+cp"
+    assert "my paper, Fig. 2" in (root / "REPORT.md").read_text()
+    (user / "more-claims.toml").write_text(MORE.replace('"bc-e2e"', '"bc-sequential"'))
+    bad = cli("report", str(user / "my.toml"), "--profile", "quick", "--results", str(root))
+    assert bad.returncode == 2 and "no cell of experiment my-fig12" in bad.stderr and bad.stderr.count("\n") == 1
