@@ -86,7 +86,7 @@ def aggregate_rows(er: ExperimentRuns) -> list[dict[str, Any]]:
                 continue
             bounds = metric_bounds(metric)
             trials = _trials(runs, metric)
-            est, robust = mean_ci(vals, bounds, trials), iqm_ci(vals, bounds)
+            est, robust = mean_ci(vals, bounds, trials), iqm_ci(vals, bounds, trials)
             free = bounded_mean_ci(vals, bounds)
             rows.append(
                 {

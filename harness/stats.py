@@ -312,13 +312,17 @@ def iqm(values: Values) -> float:
     return float(stats.trim_mean(x, IQM_TRIM)) if len(x) else math.nan
 
 
-def iqm_ci(values: Values, bounds: Bounds = None) -> Estimate:
+def iqm_ci(values: Values, bounds: Bounds = None, trials: Trials = None) -> Estimate:
     """IQM with its 95% trimmed-t interval (Tukey-McLaughlin, with Yuen's standard error as in scipy's
     ttest_ind(trim=...)): IQM +- t(0.975, h-1) sqrt((n-1) sw^2 / (h (h-1))), g = floor(n/4) values cut
     from each end, h = n - 2g, sw^2 the variance (ddof 1) of the values winsorized at the cut. Below
-    4 values g = 0 and it is the t interval of the mean. values: shape (n,).
+    4 values g = 0 and it is the t interval of the mean. With `trials` (rates: the evaluation
+    episodes behind each seed, shape (n,)) widened to hold the Clopper-Pearson interval of the kept
+    values' pooled episodes (method "trimmed-t+cp"). values: shape (n,).
     """
-    x = np.sort(_array(values))
+    raw = _array(values)
+    order = np.argsort(raw, kind="stable")
+    x = raw[order]
     n = len(x)
     if n == 0:
         return NAN
@@ -326,10 +330,15 @@ def iqm_ci(values: Values, bounds: Bounds = None) -> Estimate:
     g = int(IQM_TRIM * n)
     h = n - 2 * g
     if n < 2 or h < 2:
-        return Estimate(centre, math.nan, math.nan, n, "trimmed-t")
-    w = np.clip(x, x[g], x[n - g - 1])
-    half = float(stats.t.ppf(0.975, h - 1) * math.sqrt((n - 1) * w.var(ddof=1) / (h * (h - 1))))
-    return within(Estimate(centre, centre - half, centre + half, n, "trimmed-t"), bounds)
+        est = Estimate(centre, math.nan, math.nan, n, "trimmed-t")
+    else:
+        w = np.clip(x, x[g], x[n - g - 1])
+        half = float(stats.t.ppf(1 - ALPHA, h - 1) * math.sqrt((n - 1) * w.var(ddof=1) / (h * (h - 1))))
+        est = Estimate(centre, centre - half, centre + half, n, "trimmed-t")
+    kept = None if trials is None else pooled(x[g : n - g], np.asarray(trials, dtype=float).ravel()[order][g : n - g])
+    if kept is not None and len(np.asarray(trials).ravel()) == n:
+        est = _hull(est, *clopper_pearson(*kept), "+cp")
+    return within(est, bounds)
 
 
 def percentile_bootstrap(

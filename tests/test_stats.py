@@ -230,6 +230,8 @@ def test_no_zero_width_interval_where_the_episodes_are_known() -> None:
     d = stats.difference_ci([0.0] * 5, [0.0] * 5, 0.05, (0.0, 1.0), [10] * 5, [10] * 5)  # the interval difference_ci gives
     assert d.method == "welch+cp" and d.high == pytest.approx(e.high) and d.low == pytest.approx(-e.high)  # Newcombe, CP limits
     assert stats.pooled([0.5, 0.25], [10, 4]) == (6, 14) and stats.pooled([0.5], None) is None
+    q = stats.iqm_ci([1.0] * 5, (0.0, 1.0), [100] * 5)  # the IQM too: the kept 3 seeds' 300 episodes
+    assert q.method == "trimmed-t+cp" and q.low == pytest.approx(sp.binomtest(300, 300).proportion_ci().low)
 
 
 @pytest.mark.parametrize("n", [3, 5, 10])
