@@ -226,6 +226,14 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
             f"from few seeds holds its 95% (docs/statistics.md). `also`: the claim's second measure, judged by the same rule, "
             f"beside.\n"
         )
+        parts.append(
+            "Verdicts, one rule each (docs/statistics.md): reproduced: the interval lies on the claim's side of its line "
+            f"(for a comparison the exact p <= {ALPHA:g} too); contradicted (ours below / ours above): it lies wholly on the "
+            "other side (the exact test agreeing), by `size`; equivalent: a difference inside the claim's stated "
+            "+-`equivalence`; underpowered: none of these (the interval straddles the line, or the exact test cannot reach "
+            f"{ALPHA:g} at these seeds, p_min), `seeds_needed` says how many would decide it; inconclusive at this budget: the "
+            "runs are shorter than the claim's budget and it is not reproduced early; not run: a cell has no complete runs.\n"
+        )
     parts += ["### Results over seeds\n", to_markdown(aggregate, agg_cols)]
     parts.append(
         "mean's interval by `method` (+cp: no narrower than the Clopper-Pearson interval of the pooled evaluation episodes, "
