@@ -87,6 +87,7 @@ class Claim:
     threshold: float = 0.0
     margin: float = 0.0
     than: tuple[str, str] | None = None  # (algorithm, reward) of the cell compared with
+    env: str = ""  # the env family of both cells, where the experiment runs the algorithm on several (her-lite); '': any
     than_metric: str = ""  # the compared cell's measure, when the thesis plotted another for it (default: metric)
     also: str = ""  # a second measure of the claim's cell, judged beside (the default, '', none)
     early: bool = False
@@ -387,7 +388,7 @@ def judge(claim: Claim, er: ExperimentRuns, metric: str = "") -> Verdict:
     groups: list[tuple[list[Run], list[float], list[int | None]]] = []
     read_off, split = [], []
     for algorithm, reward, m in cells:
-        runs = er.find_cell(algorithm, reward)
+        runs = er.find_cell(algorithm, reward, claim.env)
         if not runs:
             return Verdict(claim, NAN, "not run", f"the experiment has no {algorithm} ({reward}) runs under profile {er.profile}")
         at_budget = [(value_at_budget(r, m, claim.budget_unit, claim.budget), r) for r in runs]

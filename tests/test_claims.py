@@ -379,3 +379,23 @@ def test_an_experiment_file_s_claims_are_validated_like_the_thesis_s(tmp_path, c
     (tmp_path / "more-claims.toml").write_text(MORE)
     with pytest.raises(InputError, match=message):
         experiment_claims(load_experiment(str(tmp_path / "my.toml")))
+
+
+def test_a_claim_naming_its_env_judges_that_env_s_cells_only():
+    """her-lite has ddpg-her and random on two envs, both sparse: each claim's `env` picks its cells."""
+    claims = {c.id: c for c in experiment_claims(load_experiment("her-lite"))}
+
+    def on(env: str, algorithm: str, values: list[float], budget: int) -> list[Run]:
+        runs = [run(algorithm, "sparse", s, {"success_rate": v}, ("episodes", budget), 50) for s, v in enumerate(values)]
+        return [Run(f"{r.run_id}_{env}", {**r.spec, "env": env}, r.status, r.summary) for r in runs]
+
+    runs = on("fetch-reach", "ddpg-her", [1.0, 0.98, 1.0, 0.96, 1.0], 200) + on("fetch-push", "ddpg-her", [0.1, 0.0, 0.2, 0.1, 0.0], 5000)
+    runs += on("fetch-reach", "random", [0.04, 0.06, 0.05, 0.05, 0.04], 100) + on(
+        "fetch-push", "random", [0.06, 0.07, 0.05, 0.06, 0.08], 100
+    )
+    er = ExperimentRuns(load_experiment("her-lite"), "quick", runs, "run id", list(dict.fromkeys(r.cell for r in runs)))
+    assert judge(claims["her-lite-reach-90"], er).verdict == "reproduced"
+    assert judge(claims["her-lite-reach-beats-random"], er).verdict == "reproduced"
+    assert judge(claims["her-lite-push-50"], er).verdict.startswith("contradicted (ours below")
+    reach_only = ExperimentRuns(er.experiment, "quick", [r for r in runs if r.spec["env"] == "fetch-reach"], "run id", er.cells[:1])
+    assert judge(claims["her-lite-push-beats-random"], reach_only).verdict == "not run"
