@@ -1,11 +1,12 @@
 """A run's recording files on disk: which they are, whether one is whole, bounded flushes, sealing.
 
 Rerun's file writer is a thread of its own; when a write fails (a full disk) it dies, and the
-stream's `flush` would then wait for ever (and so would its `disconnect`, even its garbage
-collection). Every flush here is bounded: one not done within FLUSH_WAIT_S has a probe write into
-the run folder say why, and after FLUSH_LIMIT_S it fails whatever the probe says. A recording that
-cannot be written fails its run with one sentence (`RecordingError`). Rerun is imported inside
-functions only: the store reads footers without it.
+stream's `flush` would then wait for ever (and so would its `disconnect`, a swap of its sink, its
+garbage collection and Rerun's at-exit shutdown: such a stream is abandoned, `abandon`). Every
+flush here is bounded: one not done within FLUSH_WAIT_S has a probe write into the run folder say
+why, and after FLUSH_LIMIT_S it fails whatever the probe says. A recording that cannot be written
+fails its run with one sentence (`RecordingError`). Rerun is imported inside functions only: the
+store reads footers without it.
 """
 
 from __future__ import annotations
@@ -79,7 +80,9 @@ def disk_problem(folder: Path) -> str | None:
     try:
         fd, name = tempfile.mkstemp(prefix=".write-probe.", suffix=".tmp", dir=folder)
         try:
-            os.write(fd, bytes(1 << 16))
+            data = memoryview(bytes(1 << 16))
+            while data:  # a short write (the last few blocks free) goes on until the disk refuses
+                data = data[os.write(fd, data) :]
             os.fsync(fd)
         finally:
             os.close(fd)
@@ -105,6 +108,19 @@ def bounded_flush(stream: Any, folder: Path) -> str | None:
                 return why
             if time.monotonic() >= deadline:
                 return f"the recording could not be written (Rerun's file writer did not finish in {FLUSH_LIMIT_S:.0f} s)"
+
+
+def abandon(stream: Any) -> None:
+    """Leave a stream whose file writer died for good: its flush, disconnect, the swap of its sink,
+    its garbage collection and Rerun's own at-exit shutdown would each wait for ever. It is kept
+    alive to the end of the process (never collected) and Rerun's at-exit flush is unregistered
+    (the harness closes every healthy recording itself)."""
+    import ctypes
+
+    import rerun as rr
+
+    rr.unregister_shutdown()
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(stream))
 
 
 def seal(path: Path, application_id: str, recording_id: str) -> None:

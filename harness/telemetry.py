@@ -32,7 +32,7 @@ import numpy as np
 from harness.atomic import atomic_write_text
 from harness.blueprint import blueprint
 from harness.errors import InputError
-from harness.rrd import RECORDING, RecordingError, bounded_flush, finished_problem, recording_files, seal
+from harness.rrd import RECORDING, RecordingError, abandon, bounded_flush, finished_problem, recording_files, seal
 
 __all__ = ["RECORDING", "RecordingError", "recording_files"]  # re-exported: the recording's file names and its error
 
@@ -382,7 +382,7 @@ class Recording:
         why = bounded_flush(self.stream, self.path.parent)
         if why:
             self.error, self.open_rollout = why, None
-            self.stream.memory_recording()  # the dead file sink's flush, disconnect, even its collection, would wait for ever
+            abandon(self.stream)  # nothing more is sent: the dead writer would make every call wait for ever
             raise RecordingError(why)
 
     def rollout(self, slot: int, point: int, episode: int, env_step: int, note: str = "") -> Rollout | NullRollout:

@@ -224,3 +224,30 @@ def test_pool_workers_end_with_a_killed_sweep(tmp_path):
     assert kill_when(proc, lambda: len(list((res / "runs").glob("*/spec.json"))) >= 2 if (res / "runs").exists() else False, group=False)
     time.sleep(8)  # long enough for a surviving worker to finish its run
     assert finished(res) == {}
+
+
+COUNTER_RUN = ["counter", "--env", "fetch-pick-place", "--episodes", "40", "--eval-every", "2", "--set", "delay=0.1"]
+
+
+@pytest.mark.slow
+def test_a_run_folder_deleted_while_its_run_goes_is_never_a_half_run_counted_complete(tmp_path):
+    """Issue 40, defect 2: the worker used to write summary.json, metrics.csv (and checkpoint.pt)
+    into a fresh folder without spec.json; every rerun then said "already complete"."""
+    res = tmp_path / "results"
+    proc = popen("run", *COUNTER_RUN, "--results", str(res))
+    runs = res / "runs"
+    deadline = time.monotonic() + 120
+    while not (runs.exists() and any(len(metrics_rows(d)) >= 2 for d in runs.iterdir())):
+        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before its folder could be deleted"
+        time.sleep(0.05)
+    (folder,) = runs.iterdir()
+    import shutil
+
+    shutil.rmtree(folder)
+    assert proc.wait(timeout=120) == 1  # the run failed: its folder is gone
+    assert not folder.exists() or not (folder / "summary.json").exists()
+    again = cli("run", *COUNTER_RUN, "--results", str(res), plugins=True)
+    assert again.returncode == 0, again.stderr
+    assert "already complete" not in again.stdout + again.stderr
+    assert json.loads((folder / "spec.json").read_text())["run_id"] == folder.name
+    assert len(metrics_rows(folder)) == 20 and (folder / "summary.json").exists()

@@ -3,7 +3,8 @@
 `counter` needs no simulator (fast tests of the machinery); `flaky` plays the real expert but
 raises for seed 1, to show a sweep continues past a failed run; `a3c-faulty` is real A3C on Mario
 whose worker `fault_rank` raises or kills itself after `fault_after` agent steps; `crashy` records
-real expert rollouts at a few evaluation points, then raises in the middle of a recorded rollout.
+real expert rollouts at a few evaluation points, then raises in the middle of a recorded rollout;
+`imager` records `frames` incompressible images after each evaluation point (a recording that fills a disk).
 """
 
 from __future__ import annotations
@@ -66,6 +67,23 @@ def crashy(ctx: RunContext) -> dict:
         raise RuntimeError("crashed in the middle of a recorded rollout")
 
 
+@dataclass(frozen=True)
+class ImagerConfig:
+    frames: int = 20  # 84 x 336 random grey frames recorded after each evaluation point (28 KB each)
+
+
+def imager(ctx: RunContext) -> dict:
+    rng = np.random.default_rng(ctx.spec.seed)
+    episodes = ctx.spec.episodes or 1
+    for ep in range(1, episodes + 1):
+        ctx.log(episode=ep, env_step=ep * 50, success_rate=0.5)
+        with ctx.rollout(0, episode=ep, env_step=ep * 50) as rec:
+            for _ in range(ctx.config.frames):
+                rec.image("frame", rng.integers(0, 256, (84, 336), dtype=np.uint8))
+                rec.next()
+    return {"episodes": episodes, "env_steps": episodes * 50, "success_rate": 0.5}
+
+
 COUNTER = Algorithm(
     name="counter",
     envs={"fetch-pick-place": ("sparse",)},
@@ -76,6 +94,7 @@ COUNTER = Algorithm(
     description="test-only: no simulator",
 )
 CRASHY = Algorithm(name="crashy", envs={"fetch-pick-place": ("sparse",)}, config=CounterConfig, train=crashy, default_budget=3)
+IMAGER = Algorithm(name="imager", envs={"fetch-pick-place": ("sparse",)}, config=ImagerConfig, train=imager, default_budget=4)
 FLAKY = Algorithm(name="flaky", envs={"fetch-pick-place": ("sparse", "dense")}, config=CounterConfig, train=flaky, default_budget=3)
 
 
