@@ -88,7 +88,7 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     e2e = agg[("bc-e2e", "success_rate")]
     floor = sp.binomtest(4, 6).proportion_ci(method="exact")  # 0.58, 0.6, 0.62 of 2 episodes each: 4 of 6
     assert (float(e2e["ci_low"]), float(e2e["ci_high"])) == pytest.approx((floor.low, floor.high), rel=1e-9)  # full precision
-    assert e2e["iqm_method"] == "trimmed-t" and len(e2e["ci_low"]) > 8
+    assert e2e["iqm_method"] == "trimmed-t+cp" and len(e2e["ci_low"]) > 8
     assert e2e["episodes"] == "6" and e2e["robust_method"] == "dkw" and e2e["split"] == ""
     assert (root / "tables" / "fig12" / "aggregate.md").read_text().count(f"| {floor.low:.4g} |") >= 1  # printed rounded
     pairs = {(r["a"], r["b"]): r for r in read(tables / "pairs.csv")}
