@@ -10,10 +10,12 @@ so DIR must be a path every Ray node sees (one machine, or a shared file system)
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
 import signal
+import threading
 import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -261,6 +263,37 @@ def _ray_answers(address: str) -> None:
         raise InputError(f"nothing answers at {address} ({exc}): is the head node up (`ray start --head`) and its port open?") from None
 
 
+@contextlib.contextmanager
+def _through_ray() -> Iterator[None]:
+    """Around a Ray call: the harness's SIGTERM handler is in place after it, and its `Interrupted`
+    comes out as anywhere else (Ray's signal check lets only KeyboardInterrupt and SystemExit out,
+    as a new KeyboardInterrupt: the handler's exception is kept aside and raised in its place)."""
+    previous = signal.getsignal(signal.SIGTERM)
+    if threading.current_thread() is not threading.main_thread() or not callable(previous):
+        yield
+        return
+    carried: list[BaseException] = []
+
+    def carry(signum: int, frame: Any) -> None:
+        try:
+            previous(signum, frame)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException as exc:
+            carried.append(exc)
+            raise KeyboardInterrupt from None
+
+    signal.signal(signal.SIGTERM, carry)
+    try:
+        yield
+    except KeyboardInterrupt:
+        if carried:
+            raise carried[0] from None
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _ray(
     todo: list[tuple[str, RunSpec]],
     root: str,
@@ -284,10 +317,11 @@ def _ray(
         if address:
             _ray_answers(address)
         try:
-            if address:
-                ray.init(address=address, runtime_env=_ray_runtime_env(root), include_dashboard=False, log_to_driver=False)
-            else:
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            with _through_ray():  # also: ray.init's own SIGTERM handler (sys.exit(15)) does not stay
+                if address:
+                    ray.init(address=address, runtime_env=_ray_runtime_env(root), include_dashboard=False, log_to_driver=False)
+                else:
+                    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         except Exception as exc:
             hint = "; with token authentication: RAY_AUTH_MODE=token and the cluster's token (RAY_AUTH_TOKEN)" if address else ""
             where = address or "a new local instance"
@@ -298,15 +332,19 @@ def _ray(
     pending = {remote.remote(spec, root, device, record): (rid, spec) for rid, spec in todo}
     try:
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
+            with _through_ray():
+                ready, _ = ray.wait(list(pending), num_returns=1)
             rid, spec = pending.pop(ready[0])
             try:
-                yield ray.get(ready[0])
+                with _through_ray():
+                    outcome = ray.get(ready[0])
             except Exception as exc:  # its process or node died at every try, it raised outside the run, or Ray lost it
                 tries = f" at each of {RAY_RETRIES + 1} tries" if isinstance(exc, died) else ""
                 error = f"its Ray task failed ({type(exc).__name__}){tries}"
                 Store(root).fail(rid, error, str(exc))
                 yield Outcome(rid, spec, "failed", error=error)
+                continue
+            yield outcome
     finally:
         if started and not keep:
             ray.shutdown()
