@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms.ddpg_her import DDPGHERConfig, Learner, Normaliser, Progress, train_episode
+from algorithms.ddpg_her import DDPGHERConfig, Learner, Progress, train_episode
+from algorithms.her_replay import Normaliser
 from harness import registry, runner
 from harness.envs import fetch
 from harness.errors import InputError
