@@ -6,12 +6,13 @@ Plappert et al. 2018), which learns it from the sparse reward alone. One network
 episode with all four action dimensions, as `bc-e2e` does, but learns from the reward, not the expert.
 
 This file is the whole algorithm (its episode buffer and normaliser in algorithms/her_replay.py), written
-to follow openai/baselines `baselines/her/` (the HER authors' code) item by item: every entry of its `DEFAULT_PARAMS` (`experiment/config.py`) is a field of
-`DDPGHERConfig` below with the same default, and the choices where Stable-Baselines3 differs (the target
-networks blended after every gradient step, no target clip, no action penalty, no random actions,
-goal statistics of the env's goals, the achieved goal as an input, torch's layer init) are fields too,
-so that behaviour stays reachable by `--set`. docs/fig12.md has the item-by-item table with baselines'
-file and line for each. In one cycle (`train_every` episodes, baselines' rollout_batch_size 2):
+to follow openai/baselines `baselines/her/` (the HER authors' code) item by item: every entry of its
+`DEFAULT_PARAMS` (`experiment/config.py`) is a field of `DDPGHERConfig` below with the same default, and
+the choices where Stable-Baselines3 differs (the target networks blended after every gradient step, no
+target clip, no action penalty, no random actions, goal statistics of the env's goals, the achieved goal
+as an input, torch's layer init) are fields too, so that behaviour stays reachable by `--set`.
+docs/fig12.md has the item-by-item table with baselines' file and line for each. In one cycle
+(`train_every` episodes, baselines' rollout_batch_size 2):
 
 1. each episode is played with the actor's action plus Gaussian noise (`noise_std`), clipped, and with
    probability `random_eps` replaced by a uniform random action; it is stored whole (observations and

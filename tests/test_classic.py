@@ -144,4 +144,5 @@ def test_a3c_icm_on_frozen_lake_is_deterministic_with_one_worker(tmp_path):
     ]
     assert rows[0] == rows[1] and len(rows[0]) == 3 and a["success_rate"] == b["success_rate"]
     spec = json.loads((next((tmp_path / "a" / "runs").iterdir()) / "spec.json").read_text())
-    assert spec["spec"]["config"]["eta"] == 0.05 and spec["spec"]["config"]["entropy_coef"] == a3c.CLASSIC["entropy_coef"]  # the control's eta
+    config = spec["spec"]["config"]
+    assert config["eta"] == 0.05 and config["entropy_coef"] == a3c.CLASSIC["entropy_coef"]  # the control's eta, A3C's small-env defaults

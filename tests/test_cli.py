@@ -71,7 +71,10 @@ def store_with_a_run(tmp_path):
 
 BAD = [
     (["run", "nope", "--env", "fetch-pick-place"], "unknown algorithm 'nope'; known algorithms:"),
-    (["run", "counter", "--env", "moon"], "unknown env 'moon'; known envs: cartpole, fetch-pick-place, fetch-push, fetch-reach, frozen-lake, mario-1-1, mountain-car"),
+    (
+        ["run", "counter", "--env", "moon"],
+        "unknown env 'moon'; known envs: cartpole, fetch-pick-place, fetch-push, fetch-reach, frozen-lake, mario-1-1, mountain-car",
+    ),
     (["run", "counter", "--env", "fetch-pick-place", "--reward", "soggy"], "unknown reward 'soggy'"),
     (["run", "counter", "--env", "fetch-pick-place", "--reward", "dense"], "does not support reward 'dense'"),
     (["run", "counter", "--env", "fetch-pick-place", "--episodes", "0"], "must be positive"),

@@ -174,7 +174,7 @@ def test_regress_judges_a_store_the_smoke_sweeps_already_made_with_fresh(tmp_pat
     same = regress("--golden", str(golden), "--experiments", "fig12", "--fresh", str(fresh))
     assert same.returncode == 0, same.stdout + same.stderr
     assert "regress: fig12: unchanged" in same.stderr
-    shutil.rmtree(next((fresh / "runs").glob("ddpg-her_*")))
+    shutil.rmtree(next((fresh / "runs").glob("ddpg-her_fetch-pick-place_*")))  # one of fig12's (her-lite has ddpg-her runs too)
     moved = regress("--golden", str(golden), "--experiments", "fig12", "--fresh", str(fresh))
     assert moved.returncode == 1 and "regress: fig12: MOVED" in moved.stderr, moved.stdout + moved.stderr
     empty = regress("--golden", str(golden), "--experiments", "fig12", "--fresh", str(tmp_path / "nowhere"))

@@ -29,5 +29,9 @@ def test_unknown_names_list_the_known_ones():
     reg = registry.load()
     with pytest.raises(InputError, match=r"unknown algorithm 'nope'; known algorithms: .*expert.*random"):
         reg.algorithm("nope")
-    with pytest.raises(InputError, match=r"unknown env 'moon'; known envs: cartpole, fetch-pick-place, fetch-push, fetch-reach, frozen-lake, mario-1-1, mountain-car"):
+    with pytest.raises(
+        InputError,
+        match=r"unknown env 'moon'; known envs: cartpole, fetch-pick-place, fetch-push, fetch-reach, "
+        "frozen-lake, mario-1-1, mountain-car",
+    ):
         reg.env("moon")

@@ -113,6 +113,7 @@ def make_env(family: str, reward: str) -> gym.Env:
     spec = SPECS[family]
     if reward not in spec.rewards:
         raise ValueError(f"{family} has no reward setting {reward!r} (it has {', '.join(spec.rewards)})")
+    env: gym.Env
     if family == FROZEN_LAKE:
         env = OneHot(gym.make(spec.env_id, desc=LAKE_MAP, is_slippery=False, max_episode_steps=spec.max_steps))
     else:
