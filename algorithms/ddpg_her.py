@@ -216,10 +216,14 @@ class Learner:
     def inputs(self, o: np.ndarray, ag: np.ndarray, g: np.ndarray) -> torch.Tensor:
         """The networks' input rows for raw (n, dim) arrays: clipped, standardised, concatenated."""
         c = self.config
-        o, ag, g = (np.clip(v, -c.clip_obs, c.clip_obs) for v in (o, ag, g))
+        raw = (
+            ((o, self.o_stats), (ag, self.g_stats), (g, self.g_stats))
+            if c.inputs == "obs-achieved-goal"
+            else ((o, self.o_stats), (g, self.g_stats))
+        )
+        parts = [np.clip(v, -c.clip_obs, c.clip_obs) for v, _ in raw]  # only what the networks see
         if c.normalise:
-            o, ag, g = self.o_stats(o), self.g_stats(ag), self.g_stats(g)
-        parts = (o, ag, g) if c.inputs == "obs-achieved-goal" else (o, g)
+            parts = [stats(v) for v, (_, stats) in zip(parts, raw, strict=True)]
         return torch.from_numpy(np.concatenate(parts, axis=1, dtype=np.float32))
 
     def act(self, obs: dict, explore: bool, random: bool = False) -> np.ndarray:
