@@ -272,4 +272,5 @@ A3C = Algorithm(
     env_config=ENV_CONFIG,
     resumable=True,
     resume_exact=False,
+    resources=hogwild.resources,
 )

@@ -65,7 +65,7 @@ from torch import nn
 
 from algorithms.her_replay import EpisodeBuffer, Normaliser
 from harness.envs import fetch
-from harness.plugin import Algorithm, InputError, RunContext, eval_seed, train_seed
+from harness.plugin import Algorithm, InputError, RunContext, eval_seed, one_process, train_seed
 
 
 @dataclass(frozen=True)
@@ -446,4 +446,5 @@ DDPG_HER = Algorithm(
     description="end-to-end RL from the env's reward: DDPG with hindsight experience replay, as openai/baselines ran it (future, k=4)",
     validate=validate,
     resumable=True,
+    resources=one_process,
 )

@@ -28,7 +28,7 @@ from torch.nn import functional as F
 
 from algorithms.hogwild_rows import collect, means
 from algorithms.hogwild_state import Resume, restore, snapshot, weights
-from harness.plugin import NULL_ROLLOUT, InputError, RunContext, RunSpec, exit_with_parent
+from harness.plugin import NULL_ROLLOUT, InputError, Resources, RunContext, RunSpec, exit_with_parent
 
 POLL_S = 0.25  # how often the evaluation worker looks at the training workers' health
 
@@ -50,6 +50,13 @@ class ActorCriticConfig:
 
 
 MAX_WORKERS = 64  # Hogwild workers in one run: more is a typo, not a machine
+
+
+def resources(spec: RunSpec, config: ActorCriticConfig) -> Resources:
+    """`Algorithm.resources` of a Hogwild run: its `workers` training processes, and the run's own process,
+    which evaluates a snapshot at each evaluation point while the workers go on training (between points it
+    only waits on their queue); each of them computes on the GPU under `--device cuda`."""
+    return Resources(cpus=config.workers + 1, gpus=1.0)
 
 
 def check_actor_critic(config: ActorCriticConfig, owner: str) -> None:

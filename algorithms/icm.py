@@ -36,7 +36,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from algorithms import a3c
+from algorithms import a3c, hogwild
 from harness.envs import classic, mario
 from harness.plugin import Algorithm, InputError, RunContext
 
@@ -158,4 +158,5 @@ A3C_ICM = Algorithm(
     env_config=ENV_CONFIG,
     resumable=True,
     resume_exact=False,
+    resources=hogwild.resources,
 )

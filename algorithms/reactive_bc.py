@@ -28,6 +28,7 @@ from harness.plugin import (
     eval_seed,
     input_file,
     load_checkpoint,
+    one_process,
     save_checkpoint,
     train_seed,
 )
@@ -391,6 +392,7 @@ def _algorithm(name: str, description: str) -> Algorithm:
         description=description,
         validate=make_validate(name),
         resumable=True,
+        resources=one_process,
     )
 
 

@@ -314,4 +314,5 @@ TEMPORAL_CORTEX = Algorithm(
     validate=validate,
     rollout_states=("behaviour", "scripted_phase"),
     needs=needs,
+    resources=hogwild.resources,
 )

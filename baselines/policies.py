@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from harness.envs import classic, fetch, mario
-from harness.plugin import Algorithm, RunContext, eval_seed
+from harness.plugin import Algorithm, RunContext, eval_seed, one_process
 
 FETCH = {fetch.FAMILY: ("sparse", "dense")}
 GOAL_TASKS = {family: tuple(ids) for family, ids in fetch.GOAL_ENV_IDS.items() if family != fetch.FAMILY}  # FetchReach, FetchPush
@@ -114,6 +114,7 @@ def _reference(name: str, make: Callable[[RunContext], fetch.Controller], descri
         default_budget=100,
         default_eval_every=10,
         description=description,
+        resources=one_process,
     )
 
 

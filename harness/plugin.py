@@ -25,6 +25,7 @@ __all__ = [
     "NULL_ROLLOUT",
     "Algorithm",
     "Dependency",
+    "Resources",
     "added_field",
     "InputError",
     "RunContext",
@@ -33,9 +34,30 @@ __all__ = [
     "exit_with_parent",
     "input_file",
     "load_checkpoint",
+    "one_process",
     "save_checkpoint",
     "train_seed",
 ]
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What one run holds while it runs, so that a sweep never puts more processes on a machine than
+    it has cores: the local pool packs runs by `cpus`, Ray asks for `cpus` and `gpus` per task."""
+
+    cpus: int  # processes that compute at once: the run's own, plus any it starts (Hogwild workers)
+    gpus: float = 0.0  # the share of one GPU it uses under `--device cuda` (0: it ignores the device); none under cpu
+
+    def __post_init__(self) -> None:
+        if isinstance(self.cpus, bool) or not isinstance(self.cpus, int) or self.cpus < 1:
+            raise ValueError(f"cpus must be a whole number of at least 1, not {self.cpus!r}")
+        if not isinstance(self.gpus, (int, float)) or not 0 <= self.gpus or (self.gpus > 1 and self.gpus != int(self.gpus)):
+            raise ValueError(f"gpus must be a share of one GPU (0 to 1) or a whole number of them, not {self.gpus!r}")
+
+
+def one_process(spec: RunSpec, config: Any) -> Resources:
+    """`Algorithm.resources` of a run that computes in its own process only and ignores `--device`."""
+    return Resources(cpus=1)
 
 
 @dataclass(frozen=True)
@@ -72,6 +94,10 @@ class Algorithm:
     # Config defaults of its own per env family, over the dataclass's and under a spec's config (A3C on
     # CartPole: another learning rate than on Mario); they are in the resolved config, so in the run id.
     env_config: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    # What a run reserves while it runs, from its resolved spec and config (`Resources`: its processes, and
+    # its GPU share under `--device cuda`). None: 1 CPU, and 1 GPU under cuda (the harness cannot tell
+    # whether the plugin uses the device, so it keeps the GPU to itself).
+    resources: Callable[[RunSpec, Any], Resources] | None = None
 
 
 @dataclass(frozen=True)
