@@ -258,6 +258,12 @@ ENVS = {mario.FAMILY: mario.REWARDS, **{family: spec.rewards for family, spec in
 # The small envs' defaults (module docstring).
 CLASSIC = {"lr": 1e-3, "gamma": 0.98, "gae_lambda": 0.95, "value_coef": 0.25, "entropy_coef": 0.05, "n_steps": 20}
 ENV_CONFIG = {family: CLASSIC for family in classic.SPECS}
+# FrozenLake (the curiosity control) pays at most +1 an episode and the ICM's bonus is about 1e-3 a step, so
+# 0.05's entropy bonus (0.07 a step) keeps the policy uniform: on seed 100, left out of the committed runs,
+# a3c-icm's entropy was still 1.371 of 1.386 with no success after 100k steps. The published control's PPO
+# (RLlib) has no entropy bonus (entropy_coeff 0.0, its default); with 0.0 that seed's a3c-icm evaluated at
+# 1.0 after 100k steps and its a3c at 0. Both plugins take it, so A3C is judged beside ICM at equal settings.
+ENV_CONFIG[classic.FROZEN_LAKE] = {**CLASSIC, "entropy_coef": 0.0}
 A3C = Algorithm(
     name="a3c",
     envs=ENVS,
