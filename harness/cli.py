@@ -98,7 +98,7 @@ def build_parser() -> Parser:
     p.add_argument("experiment", help="a built-in experiment name or a path to an experiment .toml")
     p.add_argument("--profile")
     p.add_argument("--seeds", type=positive_int)
-    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="runs at a time (at most the cores, or 2)")
+    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="cores the sweep may use (at most the cores, or 2)")
     p.add_argument("--oversubscribe", action="store_true", help="allow more --workers than this machine has cores")
     p.add_argument("--executor", choices=runner.EXECUTORS, default="local")
     p.add_argument("--address", help="a running Ray cluster (with --executor ray); default: a new local instance")

@@ -6,6 +6,9 @@ process that has run nothing but imports: `start_server(preload)` starts it earl
 overlap the caller's own) and has it import the modules every worker needs once, instead of once
 per spawned worker (about 3 s of torch each, on 2 cores a large part of a short sweep).
 
+Tasks are packed by the cores each reserves (a run's `Resources.cpus`): the cores in use never exceed
+the pool's, and a task bigger than the whole pool runs alone (`pick`).
+
 Unlike `concurrent.futures.ProcessPoolExecutor`, whose whole pool breaks when one worker dies and
 whose workers go on taking queued tasks after a Ctrl-C:
 
@@ -24,8 +27,7 @@ import multiprocessing as mp
 import os
 import signal
 import traceback
-from collections import deque
-from collections.abc import Callable, Hashable, Iterator, Sequence
+from collections.abc import Callable, Hashable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from multiprocessing import forkserver
 from multiprocessing.connection import Connection, wait
@@ -94,11 +96,26 @@ def how_it_ended(exitcode: int | None) -> str:
     return f"exited with code {exitcode}"
 
 
-def imap(fn: Callable[..., Any], tasks: list[tuple[Hashable, tuple[Any, ...]]], workers: int) -> Iterator[Done]:
-    """Run `fn(*args)` for every (key, args) on up to `workers` processes; yields each task's
-    `Done` as it finishes, in the order they finish. `fn` and the args must pickle."""
+def pick(queued: Sequence[int], free: int, cores: int) -> int | None:
+    """Which queued task starts next, by the CPUs each reserves (`queued`, in queue order), with `free` of
+    the pool's `cores` idle: the first that fits; a task bigger than the whole pool only when every core
+    is idle (it runs alone); None when none may start now."""
+    for i, cpus in enumerate(queued):
+        if cpus <= free or (cpus > cores and free == cores):
+            return i
+    return None
+
+
+def imap(
+    fn: Callable[..., Any], tasks: list[tuple[Hashable, tuple[Any, ...]]], workers: int, cpus: Mapping[Any, int] | None = None
+) -> Iterator[Done]:
+    """Run `fn(*args)` for every (key, args) on up to `workers` cores; yields each task's `Done` as it
+    finishes, in the order they finish. `fn` and the args must pickle. A task reserves `cpus[key]`
+    cores (default 1) while it runs, and tasks start so that what they reserve never exceeds
+    `workers` (`pick`: in order, the first that fits; one bigger than the pool runs alone)."""
     ctx = mp.get_context("forkserver")
-    queue = deque(tasks)
+    queue = list(tasks)
+    size = {key: max(1, int((cpus or {}).get(key, 1))) for key, _ in tasks}
     pool: list[_Worker] = []
 
     def start() -> _Worker:
@@ -112,8 +129,9 @@ def imap(fn: Callable[..., Any], tasks: list[tuple[Hashable, tuple[Any, ...]]], 
         pool = [start() for _ in range(min(workers, len(tasks)))]
         while queue or any(w.task is not None for w in pool):
             for w in pool:
-                if w.task is None and queue:
-                    w.task = queue.popleft()
+                free = workers - sum(size[v.task[0]] for v in pool if v.task is not None)
+                if w.task is None and queue and (i := pick([size[key] for key, _ in queue], free, workers)) is not None:
+                    w.task = queue.pop(i)
                     w.conn.send((fn, w.task[1]))
             busy = [w for w in pool if w.task is not None]
             ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))

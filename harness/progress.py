@@ -2,7 +2,9 @@
 
 Each run rewrites its `progress.json` (`ProgressFile`, through `ctx.tick` and `ctx.log`); the sweep reads those
 files from the run folders, so the display is the same whichever executor runs the runs (a local
-pool, or Ray nodes sharing the results folder). On a terminal the lines are redrawn in place every
+pool, or Ray nodes sharing the results folder). A run on a Ray node that does not see the results folder
+leaves no progress.json there: the display shows it when its folder comes back, its start and finish lines
+together with the run's own wall time, and counts it as queued until then. On a terminal the lines are redrawn in place every
 second; elsewhere (CI logs, a pipe) each run gets one plain `start` line and one `finish` line.
 """
 
@@ -191,6 +193,8 @@ class SweepDisplay:
             if p is None and not self.live:  # it ended before the display saw it start
                 self._write(f"start  {name(spec)} ({run_id})")
             took = time.time() - p.started if p else None
+            if took is None and summary and isinstance(summary.get("wall_s"), (int, float)):  # a run whose progress.json the
+                took = float(summary["wall_s"])  # display never saw (on a node without the results folder): its own time
             if took is not None and status == "done":
                 self.durations.append(took)
             what, figure = status, FAMILIES[spec.env].headline[0] if spec.env in FAMILIES else ""

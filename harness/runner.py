@@ -4,8 +4,9 @@ Finished runs (a summary.json whose files check out) are skipped; damaged ones a
 unfinished run of a resumable algorithm continues from its last checkpoint; a run that raises is
 marked failed and the sweep goes on. Local workers are forked from a fork server that has only
 imported torch, MuJoCo and the harness, so each starts clean, without importing them again.
-With Ray each run is a task declaring its CPU (and GPU), and the task itself writes its run folder,
-so DIR must be a path every Ray node sees (one machine, or a shared file system).
+Each run holds the CPUs (and GPU) its plugin reserves (harness/resources.py): the local pool packs
+runs into its cores; with Ray each run is a task asking for exactly those (harness/ray_executor.py),
+which writes its run folder into DIR where its node sees DIR, and otherwise sends it back.
 """
 
 from __future__ import annotations
@@ -15,20 +16,20 @@ import csv
 import io
 import math
 import signal
-import threading
 import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harness import pool, registry
+from harness import pool, ray_executor, registry
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
-from harness.plugin import Dependency, RunContext
+from harness.plugin import Dependency, Resources, RunContext
 from harness.progress import ProgressFile, SweepDisplay
-from harness.provenance import git_environment, provenance
+from harness.provenance import provenance
 from harness.resolve import dependencies, needs, resolve_config
+from harness.resources import reserved
 from harness.spec import RunSpec, run_id
 from harness.store import CHECKPOINT, CHECKSUMS, METRICS, PROGRESS, REBUILT, Store
 from harness.telemetry import MetricsLog, NonFinite, Recording, RecordingError, RecordOptions
@@ -199,18 +200,37 @@ def warm_pool(executor: str, workers: int) -> None:
         pool.start_server(WORKER_IMPORTS)
 
 
+def _alone(want: Resources, cores: int) -> tuple[str, ...]:
+    """The note on a run bigger than the pool or local Ray instance it ran on (it ran alone there)."""
+    if cores < 1 or want.cpus <= cores:
+        return ()
+    return (f"it reserves {want.cpus} CPUs, more than the {cores} the sweep may use (--workers): it ran alone, on {cores}",)
+
+
+def _noted(out: Outcome, notes: tuple[str, ...]) -> Outcome:
+    return Outcome(out.run_id, out.spec, out.status, out.summary, out.error, (*out.notes, *notes)) if notes else out
+
+
 def _local(
-    todo: list[tuple[str, RunSpec]], root: str, workers: int, device: str, record: RecordOptions, task: Task = execute
+    todo: list[tuple[str, RunSpec]],
+    root: str,
+    workers: int,
+    device: str,
+    record: RecordOptions,
+    sizes: dict[str, Resources],
+    task: Task = execute,
 ) -> Iterator[Outcome]:
+    """Runs on a pool of `workers` cores, packed by the CPUs each reserves (harness/pool.py)."""
     if workers <= 1 or len(todo) <= 1:
-        for _, spec in todo:
-            yield task(spec, root, device, record)
+        for rid, spec in todo:
+            yield _noted(task(spec, root, device, record), _alone(sizes[rid], workers))
         return
     specs = dict(todo)
-    for done in pool.imap(task, [(rid, (spec, root, device, record)) for rid, spec in todo], workers):
+    cpus = {rid: sizes[rid].cpus for rid, _ in todo}
+    for done in pool.imap(task, [(rid, (spec, root, device, record)) for rid, spec in todo], workers, cpus):
         rid = str(done.key)
         if done.status == "ok":
-            yield done.value
+            yield _noted(done.value, _alone(sizes[rid], workers))
         elif done.status == "died":  # killed, out of memory: this run only; the pool goes on with a fresh worker
             error = f"{done.value} during the run"
             Store(root).fail(rid, error, "")
@@ -219,135 +239,34 @@ def _local(
             yield Outcome(rid, specs[rid], "failed", error=str(done.value))
 
 
-# A run whose Ray worker or node died (not one that raised) is tried again up to this many times. That is
-# safe: a run is idempotent and resumable (execute skips a finished run, resumes a checkpointed one and
-# starts any other afresh), so a retry redoes at most the part since the last checkpoint.
-RAY_RETRIES = 2
-# What does not go to a cluster with the project's code: gitignore patterns from the project folder
-# ("/x" is that folder's x; no trailing "/", so Ray skips a directory without walking into it).
-RAY_EXCLUDES = (
-    *("/.git", "/.venv", "/.nox", "/.bench", "/.benchmarks", "/.mypy_cache", "/.ruff_cache", "/.pytest_cache", "/.ci"),
-    *("/build", "/dist", "/results", "/exports", "/rebuilt", "/docs"),
-    *("__pycache__", "*.egg-info", "*.rrd", "*.pt", "*.png", "MUJOCO_LOG.TXT", ".rrlbench.lock"),
-)
-
-
-def _ray_runtime_env(root: str) -> dict[str, Any]:
-    """The project's code for the tasks of a cluster (`working_dir`: unpacked on each node, first on the
-    tasks' sys.path, so they import it rather than a node's own copy); nothing when harness/ is not in a
-    source checkout (an installed package: every node has its own)."""
-    import harness
-
-    source = Path(harness.__file__).resolve().parent.parent
-    if not (source / "pyproject.toml").is_file():
-        return {}
-    excludes = list(RAY_EXCLUDES)
-    if Path(root).is_relative_to(source) and Path(root) != source:  # --results inside the checkout
-        excludes.append("/" + Path(root).relative_to(source).as_posix())
-    # The shipped copy has no .git: the driver's commit goes with it, for every run's provenance.
-    git = {k: v for k, v in git_environment().items() if v}
-    return {"working_dir": str(source), "excludes": excludes, **({"env_vars": git} if git else {})}
-
-
-def _ray_answers(address: str) -> None:
-    """Refuse a HOST:PORT where nothing listens, in seconds: Ray itself retries such an address for
-    about a quarter of an hour, deaf to Ctrl-C for up to a minute at a time."""
-    import socket
-
-    host, _, port = address.rpartition(":")
-    if "://" in address or not host or not port.isdigit():  # "auto", "ray://...": left to Ray
-        return
-    try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
-    except OSError as exc:
-        raise InputError(f"nothing answers at {address} ({exc}): is the head node up (`ray start --head`) and its port open?") from None
-
-
-@contextlib.contextmanager
-def _through_ray() -> Iterator[None]:
-    """Around a Ray call: the harness's SIGTERM handler is in place after it, and its `Interrupted`
-    comes out as anywhere else (Ray's signal check lets only KeyboardInterrupt and SystemExit out,
-    as a new KeyboardInterrupt: the handler's exception is kept aside and raised in its place)."""
-    previous = signal.getsignal(signal.SIGTERM)
-    if threading.current_thread() is not threading.main_thread() or not callable(previous):
-        yield
-        return
-    carried: list[BaseException] = []
-
-    def carry(signum: int, frame: Any) -> None:
-        try:
-            previous(signum, frame)
-        except (KeyboardInterrupt, SystemExit):
-            raise
-        except BaseException as exc:
-            carried.append(exc)
-            raise KeyboardInterrupt from None
-
-    signal.signal(signal.SIGTERM, carry)
-    try:
-        yield
-    except KeyboardInterrupt:
-        if carried:
-            raise carried[0] from None
-        raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def _ray(
     todo: list[tuple[str, RunSpec]],
     root: str,
-    workers: int,
     device: str,
-    address: str | None,
     record: RecordOptions,
+    cluster: ray_executor.Cluster,
+    sizes: dict[str, Resources],
     task: Task = execute,
-    keep: bool = False,
 ) -> Iterator[Outcome]:
-    """Runs as Ray tasks; a local instance started here is shut down at the end unless `keep`.
+    """Runs as Ray tasks, each asking for its reservation (harness/ray_executor.py)."""
+    reg = registry.load()
+    specs = dict(todo)
+    items = [(rid, spec, sizes[rid], [run_id(d) for d in _needed(spec, reg)]) for rid, spec in todo]
+    for end in ray_executor.imap(task, items, root, device, record, cluster):
+        if end.outcome is None:
+            with contextlib.suppress(OSError):
+                Store(root).fail(end.key, end.error, end.trace)
+            yield Outcome(end.key, specs[end.key], "failed", error=end.error)
+        else:
+            yield _noted(end.outcome, (*end.notes, *_alone(sizes[end.key], int(cluster.cpus) if cluster.local else 0)))
 
-    A cluster (`address`) gets the project's code with the sweep (`_ray_runtime_env`); a new local
-    instance runs the code as it is on this machine."""
-    try:
-        import ray
-    except ImportError:
-        raise InputError("the ray executor needs Ray: pip install 'rrlbench[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        if address:
-            _ray_answers(address)
-        try:
-            with _through_ray():  # also: ray.init's own SIGTERM handler (sys.exit(15)) does not stay
-                if address:
-                    ray.init(address=address, runtime_env=_ray_runtime_env(root), include_dashboard=False, log_to_driver=False)
-                else:
-                    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        except Exception as exc:
-            hint = "; with token authentication: RAY_AUTH_MODE=token and the cluster's token (RAY_AUTH_TOKEN)" if address else ""
-            where = address or "a new local instance"
-            raise InputError(f"cannot start or reach Ray at {where} ({type(exc).__name__}: {exc}){hint}") from None
-    gpus = 1 if device == "cuda" else 0
-    remote = ray.remote(num_cpus=1, num_gpus=gpus, max_retries=RAY_RETRIES, retry_exceptions=False)(task)
-    died = (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError, ray.exceptions.LocalRayletDiedError)
-    pending = {remote.remote(spec, root, device, record): (rid, spec) for rid, spec in todo}
-    try:
-        while pending:
-            with _through_ray():
-                ready, _ = ray.wait(list(pending), num_returns=1)
-            rid, spec = pending.pop(ready[0])
-            try:
-                with _through_ray():
-                    outcome = ray.get(ready[0])
-            except Exception as exc:  # its process or node died at every try, it raised outside the run, or Ray lost it
-                tries = f" at each of {RAY_RETRIES + 1} tries" if isinstance(exc, died) else ""
-                error = f"its Ray task failed ({type(exc).__name__}){tries}"
-                Store(root).fail(rid, error, str(exc))
-                yield Outcome(rid, spec, "failed", error=error)
-                continue
-            yield outcome
-    finally:
-        if started and not keep:
-            ray.shutdown()
+
+def _needed(spec: RunSpec, reg: registry.Registry) -> list[RunSpec]:
+    """Every run `spec` needs, and the runs those need."""
+    out = []
+    for dep in needs(spec, reg).values():
+        out += [dep, *_needed(dep, reg)]
+    return out
 
 
 def stored(specs: list[RunSpec], root: str) -> list[Outcome]:
@@ -378,25 +297,33 @@ def sweep(
     """Run every spec (duplicates once), in spec order in the result; keeps going past failures.
 
     The runs they need (`Algorithm.needs`) go first, in waves, so that two runs needing the same
-    run never train it twice; their outcomes come back as notes of the runs that needed them."""
+    run never train it twice; their outcomes come back as notes of the runs that needed them.
+    Each run holds the CPUs (and GPU) it reserves (harness/resources.py): the local pool packs them
+    into `workers` cores; Ray asks for them, and refuses a run no node can take before any starts."""
     root = str(Path(root).resolve())  # Ray workers and spawned processes may not share our cwd
     outcomes = {o.run_id: o for o in stored(specs, root)}
     todo = [(o.run_id, o.spec) for o in outcomes.values() if o.status != "skipped"]
-    waves = dependencies([spec for _, spec in todo], registry.load()) if todo else []
+    reg = registry.load()
+    waves = dependencies([spec for _, spec in todo], reg) if todo else []
     plan = [[(run_id(s), s) for s in wave] for wave in waves]
     first = {rid for wave in plan for rid, _ in wave}
     plan.append([(rid, spec) for rid, spec in todo if rid not in first])
-    ray_was_up = executor == "ray" and _ray_up()
+    sizes = {rid: reserved(spec, device, reg) for wave in plan for rid, spec in wave}
+    ray_was_up = executor == "ray" and ray_executor.up()
     finished = 0
     try:
+        cluster = None
+        if executor == "ray" and todo:
+            cluster = ray_executor.connect(address, workers, root)
+            ray_executor.check(cluster, sizes)
         shown = [(rid, spec) for wave in plan for rid, spec in wave] if progress else []
         with SweepDisplay(shown, Path(root), workers) as display:
             for i, wave in enumerate(plan):
                 task: Task = execute if i == len(plan) - 1 else _provide
-                if executor == "ray":
-                    runs = _ray(wave, root, workers, device, address, record, task, keep=True)
+                if cluster is not None:
+                    runs = _ray(wave, root, device, record, cluster, sizes, task)
                 else:
-                    runs = _local(wave, root, workers, device, record, task)
+                    runs = _local(wave, root, workers, device, record, sizes, task)
                 for outcome in runs:
                     if outcome.run_id in outcomes:
                         outcomes[outcome.run_id] = outcome
@@ -407,19 +334,13 @@ def sweep(
     except Interrupted as exc:
         raise Interrupted(exc.signum, finished, len(todo) - finished) from None
     finally:
-        if executor == "ray" and not ray_was_up and _ray_up():
+        if executor == "ray":
+            ray_executor.release(root)
+        if executor == "ray" and not ray_was_up and ray_executor.up():
             import ray
 
             ray.shutdown()
     return list(outcomes.values())
-
-
-def _ray_up() -> bool:
-    try:
-        import ray
-    except ImportError:
-        return False
-    return bool(ray.is_initialized())
 
 
 # ---------------------------------------------------------------- the sweep's table

@@ -52,8 +52,9 @@ PORT = 6379  # the namespace's loopback is its own: any port is free there
 # at its first attempt (a marker file in its run folder says which attempt it is); `dies-always` at
 # every attempt (and counts them).
 PLUGIN = """
-import json, os, sys, time
+import dataclasses, json, os, sys, time
 from dataclasses import dataclass
+from algorithms import a3c
 from harness.plugin import Algorithm
 
 @dataclass(frozen=True)
@@ -65,13 +66,28 @@ def count(ctx):
         ctx.log(episode=ep, env_step=ep * 50, success_rate=(ctx.spec.seed + ep) / 100)
     return {"episodes": ctx.spec.episodes, "env_steps": ctx.spec.episodes * 50, "success_rate": (ctx.spec.seed + ctx.spec.episodes) / 100}
 
-def where(ctx):
-    time.sleep(ctx.config.delay)  # long enough that both nodes are busy at once
+def record(ctx, start):
+    # where.json: the Ray node, the resources Ray assigned the task, its process, the harness it imported,
+    # the run folder it wrote into and when it ran.
     ray = sys.modules.get("ray")
-    node = ray.get_runtime_context().get_node_id() if ray is not None and ray.is_initialized() else None
-    doc = {"node": node, "pid": os.getpid(), "harness": sys.modules["harness"].__file__}
+    context = ray.get_runtime_context() if ray is not None and ray.is_initialized() else None
+    node = context.get_node_id() if context is not None else None
+    resources = context.get_assigned_resources() if context is not None else None
+    doc = {"node": node, "resources": resources, "pid": os.getpid(), "harness": sys.modules["harness"].__file__}
+    doc |= {"run_dir": str(ctx.run_dir), "start": start, "end": time.time()}
     (ctx.run_dir / "where.json").write_text(json.dumps(doc))
+
+def where(ctx):
+    start = time.time()
+    time.sleep(ctx.config.delay)  # long enough that both nodes are busy at once
+    record(ctx, start)
     return count(ctx)
+
+def a3c_where(ctx):
+    start = time.time()
+    figures = a3c.train(ctx)
+    record(ctx, start)
+    return figures
 
 def dies_once(ctx):
     marker = ctx.run_dir / "died"
@@ -88,9 +104,10 @@ def dies_always(ctx):
 WHERE = Algorithm(name="where", envs={"fetch-pick-place": ("sparse",)}, config=Config, train=where, default_budget=3)
 DIES_ONCE = Algorithm(name="dies-once", envs={"fetch-pick-place": ("sparse",)}, config=Config, train=dies_once, default_budget=3)
 DIES_ALWAYS = Algorithm(name="dies-always", envs={"fetch-pick-place": ("sparse",)}, config=Config, train=dies_always, default_budget=3)
+A3C_WHERE = dataclasses.replace(a3c.A3C, name="a3c-where", train=a3c_where)  # a3c, its resources included
 """
 ENTRY_POINTS = "[rrlbench.algorithms]\n" + "".join(
-    f"{n} = rrl_clusterplugins:{n.upper().replace('-', '_')}\n" for n in ("where", "dies-once", "dies-always")
+    f"{n} = rrl_clusterplugins:{n.upper().replace('-', '_')}\n" for n in ("where", "dies-once", "dies-always", "a3c-where")
 )
 
 SWEEP = """name = "two-nodes"
@@ -116,6 +133,26 @@ rewards = ["sparse"]
 [profiles.quick]
 episodes = 3
 """
+# Without a shared folder: a 1-worker A3C run (2 CPUs: its worker and its evaluating process) beside
+# 1-CPU runs, on two nodes of 2 CPUs that do not see the results folder.
+NO_SHARED = """name = "no-shared"
+seeds = 4
+[[grid]]
+algorithms = ["a3c-where"]
+env = "cartpole"
+rewards = ["dense"]
+[[grid]]
+algorithms = ["where"]
+env = "fetch-pick-place"
+rewards = ["sparse"]
+[profiles.quick]
+episodes = 4
+eval_every = 2
+[profiles.quick.algorithms]
+a3c-where = { seeds = 1, steps = 2000, eval_every = 1000, eval_episodes = 1, config = { workers = 1 } }
+where = { config = { delay = 3.0 } }
+"""
+TOO_BIG = NO_SHARED.replace('name = "no-shared"', 'name = "too-big"')
 CLOCK = {"wall_s", "metrics_sha256", "summary_sha256"}
 
 
@@ -123,22 +160,30 @@ def table(path: Path) -> list[dict[str, str]]:
     return [{k: v for k, v in row.items() if k not in CLOCK} for row in csv.DictReader(path.open())]
 
 
-def cluster_script(nodes: Path, sweeps: dict[str, list[str]], out: Path) -> str:
-    """Start a head and a worker node (one CPU each, 127.0.0.1 only, each with a temp folder of its
-    own under `nodes`, as on two machines), run `rrlbench ARGS` for each sweep (its stdout, stderr and
-    exit status to out/NAME.out, .err, .rc), and stop Ray whatever happened."""
+def cluster_script(nodes: Path, phases: list[tuple[int, Path | None, dict[str, list[str]]]], out: Path) -> str:
+    """For each phase (CPUs a node, a folder the nodes must not see or None, sweeps): start a head and a
+    worker node (127.0.0.1 only, each with a temp folder of its own under `nodes`, as on two machines;
+    with a hidden folder each node in a mount namespace of its own with an empty tmpfs over that folder,
+    as on machines without the driver's disk), run `rrlbench ARGS` for each sweep (its stdout, stderr and
+    exit status to out/NAME.out, .err, .rc), and stop Ray; and stop it whatever happened."""
     ray, q = shlex.quote(str(RAY)), shlex.quote
     lines = [
         "ip link set lo up || exit 1",
         f"trap '{ray} stop --force >/dev/null 2>&1' EXIT",
     ]
-    node = "--node-ip-address 127.0.0.1 --num-cpus 1 --disable-usage-stats"
-    lines.append(f"{ray} start --head --port {PORT} {node} --include-dashboard=false --temp-dir {q(str(nodes / 'head'))} || exit 1")
-    lines.append(f"{ray} start --address 127.0.0.1:{PORT} {node} --temp-dir {q(str(nodes / 'worker'))} || exit 1")
-    for name, args in sweeps.items():
-        command = shlex.join([sys.executable, "-m", "harness.cli", *args])
-        to = out / name
-        lines.append(f"{command} >{q(f'{to}.out')} 2>{q(f'{to}.err')}; echo $? >{q(f'{to}.rc')}")
+    for i, (cpus, hidden, sweeps) in enumerate(phases):
+        node = f"--node-ip-address 127.0.0.1 --num-cpus {cpus} --disable-usage-stats"
+        head = f"{ray} start --head --port {PORT} {node} --include-dashboard=false --temp-dir {q(str(nodes / f'head{i}'))}"
+        worker = f"{ray} start --address 127.0.0.1:{PORT} {node} --temp-dir {q(str(nodes / f'worker{i}'))}"
+        if hidden is not None:
+            lines.append(f"mkdir -p {q(str(hidden))} || exit 1")
+            head, worker = (f"unshare -m sh -c {q(f'mount -t tmpfs tmpfs {q(str(hidden))} && exec {start}')}" for start in (head, worker))
+        lines += [f"{head} || exit 1", f"{worker} || exit 1"]
+        for name, args in sweeps.items():
+            command = shlex.join([sys.executable, "-m", "harness.cli", *args])
+            to = out / name
+            lines.append(f"{command} >{q(f'{to}.out')} 2>{q(f'{to}.err')}; echo $? >{q(f'{to}.rc')}")
+        lines.append(f"{ray} stop --force >/dev/null 2>&1")
     return "\n".join(lines) + "\n"
 
 
@@ -158,13 +203,24 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     nodes = Path(tempfile.mkdtemp(prefix="rrl-ray-", dir="/tmp"))
     (tmp / "nodes").write_text(str(nodes))
     ray = ["--executor", "ray", "--address", f"127.0.0.1:{PORT}", "--workers", "2"]
+    (tmp / "no-shared.toml").write_text(NO_SHARED)
+    (tmp / "too-big.toml").write_text(TOO_BIG)
     script = cluster_script(
         nodes,
-        {
-            "local": ["reproduce", str(tmp / "sweep.toml"), "--workers", "2", "--results", str(tmp / "local")],
-            "ray": ["reproduce", str(tmp / "sweep.toml"), *ray, "--results", str(tmp / "ray")],
-            "retry": ["reproduce", str(tmp / "retry.toml"), *ray, "--results", str(tmp / "retry")],
-        },
+        [
+            (
+                1,
+                None,
+                {
+                    "local": ["reproduce", str(tmp / "sweep.toml"), "--workers", "2", "--results", str(tmp / "local")],
+                    "ray": ["reproduce", str(tmp / "sweep.toml"), *ray, "--results", str(tmp / "ray")],
+                    "retry": ["reproduce", str(tmp / "retry.toml"), *ray, "--results", str(tmp / "retry")],
+                    "too-big": ["reproduce", str(tmp / "too-big.toml"), *ray, "--results", str(tmp / "too-big")],
+                    "no-shared-local": ["reproduce", str(tmp / "no-shared.toml"), "--workers", "2", "--results", str(tmp / "ns-local")],
+                },
+            ),
+            (2, tmp / "ns-ray", {"no-shared": ["reproduce", str(tmp / "no-shared.toml"), *ray, "--results", str(tmp / "ns-ray")]}),
+        ],
         tmp,
     )
     env = {
@@ -174,7 +230,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
         "RAY_AUTH_TOKEN": secrets.token_hex(32),
     }
     done = subprocess.run(
-        ["unshare", "-n", "-p", "-f", "--mount-proc", "sh", "-c", script], capture_output=True, text=True, env=env, cwd=tmp, timeout=420
+        ["unshare", "-n", "-p", "-f", "--mount-proc", "sh", "-c", script], capture_output=True, text=True, env=env, cwd=tmp, timeout=540
     )
     shutil.rmtree(nodes, ignore_errors=True)  # Ray's session folders: logs, the unpacked code
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -212,7 +268,7 @@ def test_a_sweep_on_two_nodes_gives_the_local_tables_and_ships_the_code(cluster:
 
 
 def test_a_run_whose_worker_dies_is_retried_and_one_that_always_dies_fails_once_retries_are_spent(cluster: Path) -> None:
-    from harness.runner import RAY_RETRIES
+    from harness.ray_executor import RAY_RETRIES
 
     rc, out, err = result(cluster, "retry")
     assert rc == 1, err
@@ -243,3 +299,49 @@ def test_an_address_where_nothing_listens_is_refused_in_seconds(tmp_path: Path) 
     )
     assert out.returncode == 2 and f"nothing answers at 127.0.0.1:{PORT}" in out.stderr, out.stderr
     assert time.monotonic() - start < 60  # Ray alone retries for about a quarter of an hour
+
+
+def test_a_run_bigger_than_every_node_is_refused_before_the_sweep_starts(cluster: Path) -> None:
+    rc, out, err = result(cluster, "too-big")
+    assert rc == 2, err
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("rrlbench: error: run a3c-where_cartpole_dense_s0_"), err
+    why = "more than any node of the cluster has (the largest: 1); use larger nodes or fewer workers"
+    assert line.endswith(f"reserves 2 CPUs (its plugin's `resources`), {why}"), err
+    assert not (cluster / "too-big" / "runs").exists() or not any((cluster / "too-big" / "runs").iterdir())
+
+
+def spans(runs: list[dict]) -> list[tuple[float, float, str, float]]:
+    return [(w["start"], w["end"], w["node"], w["resources"]["CPU"]) for w in runs]
+
+
+def test_without_a_shared_folder_runs_hold_their_cpus_and_come_back_to_the_drivers_store(cluster: Path) -> None:
+    from harness.store import Store
+
+    rc, out, err = result(cluster, "no-shared-local")
+    assert rc == 0, err
+    rc, out, err = result(cluster, "no-shared")
+    assert rc == 0, err
+    assert "5 ran, 0 already complete, 0 failed" in out
+    a, b = (table(cluster / d / "tables" / "no-shared" / "runs.csv") for d in ("ns-local", "ns-ray"))
+    assert a == b and len(a) == 5 and {r["status"] for r in a} == {"complete"}
+    store = Store(cluster / "ns-ray")
+    for row in a:  # every run folder arrived whole in the driver's store, the plugin's own file with it
+        assert store.verify(row["run_id"]) == (store.summary(row["run_id"]), None) and store.summary(row["run_id"]) is not None
+        assert (store.run_dir(row["run_id"]) / "where.json").is_file()
+        assert table(cluster / "ns-local" / "runs" / row["run_id"] / "metrics.csv") == table(store.run_dir(row["run_id"]) / "metrics.csv")
+    assert not (cluster / "ns-ray" / ".rrlbench-driver").exists()  # the sweep's marker is gone with it
+    where = {p.parent.name: json.loads(p.read_text()) for p in (cluster / "ns-ray" / "runs").glob("*/where.json")}
+    for w in where.values():  # each ran in a store of its node's own: the nodes do not see --results
+        assert "rrlbench-node-" in w["run_dir"] and not w["run_dir"].startswith(str(cluster)), w
+    (a3c,) = [w for rid, w in where.items() if rid.startswith("a3c-where_")]
+    ones = [w for rid, w in where.items() if rid.startswith("where_")]
+    assert a3c["resources"] == {"CPU": 2.0}, a3c  # its Hogwild worker and its evaluating process
+    assert len(ones) == 4 and all(w["resources"] == {"CPU": 1.0} for w in ones), ones
+    # While it ran, its node was full: the 1-CPU runs beside it ran on the other node, and some did.
+    beside = [w for w in ones if w["start"] < a3c["end"] and a3c["start"] < w["end"]]
+    assert beside and all(w["node"] != a3c["node"] for w in beside), (a3c, ones)
+    for start, _, node, _ in spans([a3c, *ones]):  # no node ever held more than its 2 CPUs
+        assert sum(c for s, e, n, c in spans([a3c, *ones]) if n == node and s <= start < e) <= 2, (a3c, ones)
+    # The display (a log, not a terminal) showed every run, each when its folder came back.
+    assert err.count("finish ") == 5 and "Traceback" not in err, err

@@ -36,9 +36,17 @@ RATIOS = [
     ("ddpg-her training loop (DDPG + HER as baselines, 40 updates per 2 episodes) / raw", "ddpg-her_train", "fetch_raw_physics", ""),
     ("Fetch sweep (runs/s), 2 local workers / 1", "sweep_local_2", "sweep_local_1", ">= 1.8"),
     ("Fetch sweep (runs/s), 2 Ray workers / 1", "sweep_ray_2", "sweep_ray_1", ""),
-    # the speed issue's Ray goal: Ray's start and stop (a few seconds a sweep) weigh heavily beside 6 runs of ~6 s
-    ("Fetch sweep (runs/s), Ray / local, 1 worker", "sweep_ray_1", "sweep_local_1", ">= 0.9"),
-    ("Fetch sweep (runs/s), Ray / local, 2 workers", "sweep_ray_2", "sweep_local_2", ">= 0.9"),
+    # against a Ray instance started afresh for each sweep, whose start and stop (a few seconds) weigh heavily
+    # beside 6 runs of ~6 s: no goal (issue 39 moved the Ray goal to the running cluster's row below)
+    ("Fetch sweep (runs/s), Ray / local, 1 worker", "sweep_ray_1", "sweep_local_1", ""),
+    ("Fetch sweep (runs/s), Ray / local, 2 workers", "sweep_ray_2", "sweep_local_2", ""),
+    # issue 39's goal: the harness's Ray path on a cluster already running (--address), runs of ~1 min
+    (
+        "Fetch sweep of ~1 min runs (runs/s), Ray on a running loopback cluster (2 CPUs, --address) / local, 2 workers",
+        "sweep_ray_cluster_2",
+        "sweep_long_local_2",
+        ">= 0.95",
+    ),
     # recorded / unrecorded throughput >= 0.95 is a recording cost of at most 5% of run time
     ("BC run, default recording / none (median pair, wall time)", "bc_run_recorded_wall", "bc_run_unrecorded_wall", ">= 0.95"),
     ("BC run, default recording / none (median pair, CPU time)", "bc_run_recorded_cpu", "bc_run_unrecorded_cpu", ">= 0.95"),
