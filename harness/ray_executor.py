@@ -115,13 +115,20 @@ def up() -> bool:
 
 @dataclass(frozen=True)
 class Cluster:
-    """What the sweep runs on: the largest alive node's CPUs and GPUs, whether it is a local instance,
-    and the token of this sweep's marker in the results folder."""
+    """What the sweep runs on: each alive node's (CPUs, GPUs), whether it is a local instance, and the
+    token of this sweep's marker in the results folder."""
 
-    cpus: float
-    gpus: float
+    nodes: tuple[tuple[float, float], ...]
     local: bool
     token: str
+
+    @property
+    def cpus(self) -> float:
+        return max((c for c, _ in self.nodes), default=0.0)
+
+    @property
+    def gpus(self) -> float:
+        return max((g for _, g in self.nodes), default=0.0)
 
     def ask(self, want: Resources) -> Resources:
         """What a task asks Ray for: the run's reservation; on a local instance at most all of it."""
@@ -151,8 +158,7 @@ def connect(address: str | None, workers: int, root: str) -> Cluster:
     nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
     token = secrets.token_hex(16)
     atomic_write_text(Path(root) / MARKER, token)
-    cpus = max((float(n.get("CPU", 0)) for n in nodes), default=0.0)
-    return Cluster(cpus, max((float(n.get("GPU", 0)) for n in nodes), default=0.0), not address, token)
+    return Cluster(tuple((float(n.get("CPU", 0)), float(n.get("GPU", 0))) for n in nodes), not address, token)
 
 
 def check(cluster: Cluster, runs: dict[str, Resources]) -> None:
@@ -165,6 +171,8 @@ def check(cluster: Cluster, runs: dict[str, Resources]) -> None:
         if asked.gpus > cluster.gpus:
             has = f"the largest node has {cluster.gpus:g}" if cluster.gpus else "no node has one"
             raise InputError(f"run {rid} reserves {want.gpus:g} GPU under --device cuda, but {has}; use --device cpu or a GPU node")
+        if not any(asked.cpus <= c and asked.gpus <= g for c, g in cluster.nodes):
+            raise InputError(f"run {rid} reserves {want.cpus} CPUs and {want.gpus:g} GPU under --device cuda, but no node has both")
 
 
 def release(root: str) -> None:

@@ -3,7 +3,9 @@
 Everything runs in one script in namespaces of its own (`unshare -n -p -f --mount-proc`): a network
 with only loopback up, so the nodes talk over 127.0.0.1 and every port is free; and its own process
 ids, so `ray stop` stops this cluster's processes only (and the kernel ends any left when it exits).
-The cluster uses Ray's token authentication with a throwaway token, as a real one would.
+The cluster uses Ray's token authentication with a throwaway token, as a real one would. A second
+cluster, of 2-CPU nodes each in a mount namespace of its own with an empty tmpfs over the results
+folder, is a cluster without a shared folder.
 """
 
 from __future__ import annotations
@@ -134,7 +136,8 @@ rewards = ["sparse"]
 episodes = 3
 """
 # Without a shared folder: a 1-worker A3C run (2 CPUs: its worker and its evaluating process) beside
-# 1-CPU runs, on two nodes of 2 CPUs that do not see the results folder.
+# 1-CPU runs, on two nodes of 2 CPUs that do not see the results folder; and a temporal-cortex run,
+# which needs a bc-separate-freeze run's checkpoint (run first, in a wave of its own, on some node).
 NO_SHARED = """name = "no-shared"
 seeds = 4
 [[grid]]
@@ -142,7 +145,7 @@ algorithms = ["a3c-where"]
 env = "cartpole"
 rewards = ["dense"]
 [[grid]]
-algorithms = ["where"]
+algorithms = ["where", "temporal-cortex"]
 env = "fetch-pick-place"
 rewards = ["sparse"]
 [profiles.quick]
@@ -151,6 +154,10 @@ eval_every = 2
 [profiles.quick.algorithms]
 a3c-where = { seeds = 1, steps = 2000, eval_every = 1000, eval_episodes = 1, config = { workers = 1 } }
 where = { config = { delay = 3.0 } }
+[profiles.quick.algorithms.temporal-cortex]
+seeds = 1
+eval_episodes = 2
+config = { workers = 1, bc_approach_episodes = 4, bc_manipulate_episodes = 2, bc_retract_episodes = 2 }
 """
 TOO_BIG = NO_SHARED.replace('name = "no-shared"', 'name = "too-big"')
 CLOCK = {"wall_s", "metrics_sha256", "summary_sha256"}
@@ -322,14 +329,20 @@ def test_without_a_shared_folder_runs_hold_their_cpus_and_come_back_to_the_drive
     assert rc == 0, err
     rc, out, err = result(cluster, "no-shared")
     assert rc == 0, err
-    assert "5 ran, 0 already complete, 0 failed" in out
+    assert "6 ran, 0 already complete, 0 failed" in out
     a, b = (table(cluster / d / "tables" / "no-shared" / "runs.csv") for d in ("ns-local", "ns-ray"))
-    assert a == b and len(a) == 5 and {r["status"] for r in a} == {"complete"}
+    assert a == b and len(a) == 6 and {r["status"] for r in a} == {"complete"}
     store = Store(cluster / "ns-ray")
-    for row in a:  # every run folder arrived whole in the driver's store, the plugin's own file with it
-        assert store.verify(row["run_id"]) == (store.summary(row["run_id"]), None) and store.summary(row["run_id"]) is not None
-        assert (store.run_dir(row["run_id"]) / "where.json").is_file()
-        assert table(cluster / "ns-local" / "runs" / row["run_id"] / "metrics.csv") == table(store.run_dir(row["run_id"]) / "metrics.csv")
+    local = sorted(p.name for p in (cluster / "ns-local" / "runs").iterdir())
+    assert sorted(p.name for p in store.runs.iterdir()) == local and len(local) == 7  # the cortex's BC run too
+    for rid in local:  # every run folder arrived whole in the driver's store, the plugins' own files with it
+        assert store.summary(rid) is not None, store.verify(rid)
+        assert table(cluster / "ns-local" / "runs" / rid / "metrics.csv") == table(store.run_dir(rid) / "metrics.csv")
+        own = {p.name for p in (cluster / "ns-local" / "runs" / rid).iterdir()} - {"where.json"}
+        assert own <= {p.name for p in store.run_dir(rid).iterdir()}, rid  # checkpoints, the cortex's sequences.json
+    (cortex,) = [r for r in a if r["algorithm"] == "temporal-cortex"]
+    behaviours = json.loads((store.run_dir(cortex["run_id"]) / "summary.json").read_text())["behaviours"]
+    assert behaviours.startswith("run bc-separate-freeze_") and (store.run_dir(behaviours[4:]) / "checkpoint.pt").is_file()
     assert not (cluster / "ns-ray" / ".rrlbench-driver").exists()  # the sweep's marker is gone with it
     where = {p.parent.name: json.loads(p.read_text()) for p in (cluster / "ns-ray" / "runs").glob("*/where.json")}
     for w in where.values():  # each ran in a store of its node's own: the nodes do not see --results
@@ -344,4 +357,4 @@ def test_without_a_shared_folder_runs_hold_their_cpus_and_come_back_to_the_drive
     for start, _, node, _ in spans([a3c, *ones]):  # no node ever held more than its 2 CPUs
         assert sum(c for s, e, n, c in spans([a3c, *ones]) if n == node and s <= start < e) <= 2, (a3c, ones)
     # The display (a log, not a terminal) showed every run, each when its folder came back.
-    assert err.count("finish ") == 5 and "Traceback" not in err, err
+    assert err.count("finish ") == 7 and "Traceback" not in err, err

@@ -95,7 +95,7 @@ def test_a_plugin_declaring_resources_the_harness_cannot_use_is_one_sentence():
 def test_ray_asks_for_the_reservation_and_refuses_a_run_no_node_can_take_before_any_starts():
     from harness.ray_executor import Cluster, check
 
-    cluster = Cluster(cpus=16, gpus=0, local=False, token="t")
+    cluster = Cluster(nodes=((16, 0), (4, 0)), local=False, token="t")
     assert cluster.ask(Resources(17, 1.0)) == Resources(17, 1.0)
     check(cluster, {"a": Resources(16), "b": Resources(1)})
     with pytest.raises(InputError, match=r"^run big reserves 17 CPUs .*more than any node of the cluster has \(the largest: 16\)"):
@@ -103,6 +103,10 @@ def test_ray_asks_for_the_reservation_and_refuses_a_run_no_node_can_take_before_
     with pytest.raises(InputError, match=r"^run g reserves 1 GPU under --device cuda, but no node has one"):
         check(cluster, {"g": Resources(2, 1.0)})
     # A local instance of --workers CPUs: a bigger run asks for all of it (it runs alone), never refused.
-    local = Cluster(cpus=2, gpus=0, local=True, token="t")
+    gpu = Cluster(nodes=((16, 0), (8, 1)), local=False, token="t")
+    check(gpu, {"a": Resources(16), "g": Resources(8, 1.0)})
+    with pytest.raises(InputError, match=r"^run g reserves 9 CPUs and 1 GPU under --device cuda, but no node has both$"):
+        check(gpu, {"g": Resources(9, 1.0)})
+    local = Cluster(nodes=((2, 0),), local=True, token="t")
     assert local.ask(Resources(17)) == Resources(2) and local.ask(Resources(1)) == Resources(1)
     check(local, {"big": Resources(17)})
