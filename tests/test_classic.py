@@ -145,4 +145,5 @@ def test_a3c_icm_on_frozen_lake_is_deterministic_with_one_worker(tmp_path):
     assert rows[0] == rows[1] and len(rows[0]) == 3 and a["success_rate"] == b["success_rate"]
     spec = json.loads((next((tmp_path / "a" / "runs").iterdir()) / "spec.json").read_text())
     config = spec["spec"]["config"]
-    assert config["eta"] == 0.05 and config["entropy_coef"] == a3c.CLASSIC["entropy_coef"]  # the control's eta, A3C's small-env defaults
+    assert config["eta"] == 0.05 and config["lr"] == a3c.CLASSIC["lr"]  # the control's eta, A3C's small-env defaults
+    assert config["entropy_coef"] == 0.0  # and, as the control's PPO, no entropy bonus
