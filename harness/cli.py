@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from harness import registry, runner
+from harness import cli_estimate, registry, runner
 from harness.atomic import atomic_write_text
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
@@ -141,6 +141,7 @@ def build_parser() -> Parser:
     p.add_argument("--results", type=folder, default="results")
     p.add_argument("--profile", help="only this profile's runs of the experiment (default: every profile's runs in the store)")
     p.add_argument("--seeds", type=positive_int, help="the experiment's runs for this many seeds (default: its own)")
+    cli_estimate.add_parser(sub, folder, positive_int)
     return parser
 
 
@@ -403,6 +404,7 @@ COMMANDS = {
     "compare": cmd_compare,
     "view": cmd_view,
     "export": cmd_export,
+    "estimate": cli_estimate.cmd_estimate,
 }
 
 
