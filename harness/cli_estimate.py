@@ -87,9 +87,11 @@ def lines(result: SweepEstimate, name: str, root: Path, device: str = "cpu") -> 
         pace = first.pace
         fixed = f" after {pace.fixed_s:.0f} s of start-up" if pace.fixed_s >= 1 else ""
         used = f", {pace.used:.0%} of the budget used" if pace.used < 1 else ""
+        n, timed = len(pace.runs), pace.by_cpu_time
+        clock = "CPU time" if timed == n else "wall clock" if not timed else f"CPU time of {timed}, wall clock of {n - timed}"
         out.append(
             f"      pace {pace.rate:,.1f} env steps/s per worker{fixed}{used}, "
-            f"from {len(pace.runs)} run(s) of {pace.basis} on {pace.kinds()}"
+            f"from {n} run(s) of {pace.basis} on {pace.kinds()} (by their {clock})"
         )
     todo = len(result.todo)
     if not todo:

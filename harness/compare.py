@@ -26,7 +26,7 @@ from harness.errors import InputError
 from harness.results import Run, metric_bounds, stored_runs
 from harness.spec import Experiment, Tolerances, builtin_experiments, load_experiment
 from harness.stats import difference_ci, mean_ci
-from harness.store import CHECKSUMS, METRICS, SUMMARY, spec_problem
+from harness.store import CHECKSUMS, CLOCKS, METRICS, SUMMARY, spec_problem
 from harness.tables import format_cell, to_csv, to_markdown
 
 COLUMNS = (
@@ -81,7 +81,7 @@ def _metrics_table(run: Run, ignore: tuple[str, ...]) -> pd.DataFrame:
 
 
 def _figures(run: Run, ignore: tuple[str, ...]) -> dict[str, Any]:
-    return {k: v for k, v in run.summary.items() if k not in ignore and k not in CHECKSUMS and k != "run_id"}
+    return {k: v for k, v in run.summary.items() if k not in ignore and k not in (*CHECKSUMS, *CLOCKS) and k != "run_id"}
 
 
 def _numeric(value: Any) -> TypeGuard[int | float]:

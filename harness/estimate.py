@@ -3,11 +3,13 @@ algorithm and env family, the sweep's wall clock on given nodes (harness/schedul
 (`rrlbench estimate`); and a note before runs whose budget is far beyond the thesis's (`budget_notes`).
 
 The pace (docs/cluster.md, "What a sweep costs"): over the store's complete runs of the same algorithm
-and env family, made on the same device, a run's wall clock is fit as `fixed + x / pace`, x its env
+and env family, made on the same device, a run's time is fit as `fixed + x / pace`, x its env
 steps per worker (the env steps summary.json counts, over the run's `workers` where its config has
 them, else 1): through the origin (the median of x / wall) where every run has about the same x, else
 by Theil-Sen (the median of the slopes between runs of different x, robust to a run slowed by a busy
-machine), which separates start-up from the pace. Evaluation is part of the pace. The runs it draws on
+machine), which separates start-up from the pace. A run's time is its CPU time on idle cores of its own
+(`busy_s`, harness/cputime.py), which other work on the machine does not inflate, where it kept one and
+ran on the CPU; else its wall clock. Evaluation is part of the pace. The runs it draws on
 are the first of: those of the same spec but the seed, those of the same config (but `workers`),
 those of the algorithm on the env. Nothing here runs anything.
 """
@@ -59,6 +61,18 @@ class Measured:
     env_steps: float
     episodes: float
     wall_s: float
+    busy_s: float | None = None  # its CPU time on idle cores of its own (harness/cputime.py); None: not kept
+
+    @property
+    def by_cpu_time(self) -> bool:
+        """Whether a pace reads its CPU time (a CPU run that kept one: another load on the machine does not
+        inflate it) rather than its wall clock."""
+        return self.busy_s is not None and self.busy_s > 0 and self.device == "cpu"
+
+    @property
+    def seconds(self) -> float:
+        """Its time as a pace reads it."""
+        return self.busy_s if self.busy_s is not None and self.by_cpu_time else self.wall_s
 
     @property
     def workers(self) -> int:
@@ -98,7 +112,9 @@ def measured_runs(root: Path) -> list[Measured]:
         doc = read_json(r.folder / SPEC) if r.folder else None
         device = str(doc.get("device", "cpu")) if isinstance(doc, dict) else "cpu"
         cpu = str(r.provenance.get("cpu") or "an unrecorded CPU")
-        out.append(Measured(r.run_id, r.spec, device, cpu, float(steps), float(episodes), float(wall)))
+        busy = r.summary.get("busy_s")
+        busy = float(busy) if isinstance(busy, (int, float)) and not isinstance(busy, bool) else None
+        out.append(Measured(r.run_id, r.spec, device, cpu, float(steps), float(episodes), float(wall), busy))
     return out
 
 
@@ -114,6 +130,7 @@ class Pace:
     cpus: tuple[str, ...]  # the CPU kind of each
     basis: str  # which runs: "the same spec but the seed", "the same config", "every ALGO run on ENV"
     budgets: tuple[float, ...] = ()  # the runs' budgets per worker, in their units (one value: start-up is inside the pace)
+    by_cpu_time: int = 0  # how many of the runs were timed by their CPU time (the others by their wall clock)
 
     @property
     def rate(self) -> float:
@@ -186,7 +203,7 @@ def pace_for(spec: RunSpec, measured: list[Measured], device: str | None = "cpu"
         return None
     budgets = [float(b) / m.workers for m in pool if isinstance(b := m.spec.get("steps") or m.spec.get("episodes"), int)]
     spread = bool(budgets) and max(budgets) >= SPREAD * min(budgets)
-    fixed, per = fit([m.x for m in pool], [m.wall_s for m in pool], spread)
+    fixed, per = fit([m.x for m in pool], [m.seconds for m in pool], spread)
     unit = spec.budget[0]
     shares = [u for m in pool if (u := m.used) is not None and (m.spec.get("steps") is not None) == (unit == "steps")]
     per_episode = [m.env_steps / m.episodes for m in pool if m.episodes > 0]
@@ -199,6 +216,7 @@ def pace_for(spec: RunSpec, measured: list[Measured], device: str | None = "cpu"
         cpus=tuple(m.cpu for m in pool),
         basis=basis,
         budgets=tuple(sorted(set(budgets))),
+        by_cpu_time=sum(m.by_cpu_time for m in pool),
     )
 
 

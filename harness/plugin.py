@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.atomic import atomic_write_text
+from harness.cputime import CpuClock
 from harness.errors import InputError
 from harness.lifetime import exit_with_parent
 from harness.progress import ProgressFile
@@ -126,6 +127,7 @@ class RunContext:
     recording: Recording | None = None  # the run's recording.rrd (None: recording off)
     needs: dict[str, Dependency] = field(default_factory=dict)  # the finished runs `Algorithm.needs` named
     progress: ProgressFile | None = None  # the run's progress.json, for the sweep's live display
+    cpu: CpuClock | None = None  # the run's CPU time, carried in its checkpoints (None: resumed from one without it)
 
     def tick(self, done: int) -> None:
         """Report `done` budget units (episodes or steps) so far; cheap to call every episode."""
@@ -176,10 +178,12 @@ class RunContext:
     def checkpoint(self, state: dict[str, Any]) -> None:
         """Save the state to continue from after a crash: `ctx.resume` gets it back on the rerun.
 
-        The metrics rows written so far and the wall time are saved with it, so a resumed run's
-        metrics.csv and wall_s carry on where the checkpoint left them.
+        The metrics rows written so far, the wall time and the CPU time are saved with it, so a resumed
+        run's metrics.csv, wall_s and busy_s carry on where the checkpoint left them.
         """
-        meta = {"run_id": self.run_dir.name, "metrics_rows": len(self.metrics.rows), "wall_s": self.metrics.elapsed()}
+        meta: dict[str, Any] = {"run_id": self.run_dir.name, "metrics_rows": len(self.metrics.rows), "wall_s": self.metrics.elapsed()}
+        if self.cpu is not None:
+            meta["cpu_s"] = list(self.cpu.spent())
         if self.recording is not None:
             meta["rollout_frame"] = self.recording.frame  # the resumed run's recording continues the frame count
         save_checkpoint(self.run_dir / CHECKPOINT, {**state, "resume_meta": meta})

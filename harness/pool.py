@@ -34,6 +34,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from harness.lifetime import exit_with_parent
+from harness.schedule import fits
 
 STOP_S = 5.0  # how long a stopped worker gets to exit on SIGTERM before SIGKILL
 
@@ -101,7 +102,7 @@ def pick(queued: Sequence[int], free: int, cores: int) -> int | None:
     the pool's `cores` idle: the first that fits; a task bigger than the whole pool only when every core
     is idle (it runs alone); None when none may start now."""
     for i, cpus in enumerate(queued):
-        if cpus <= free or (cpus > cores and free == cores):
+        if fits(cpus, free, cores):
             return i
     return None
 

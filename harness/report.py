@@ -33,7 +33,7 @@ from harness.figures import LAYOUTS, write_figures
 from harness.results import ExperimentRuns, Run, complete_values, experiment_runs, metric_bounds
 from harness.spec import Experiment
 from harness.stats import ALPHA, BOOTSTRAP_MIN_N, LOW_N, bounded_mean_ci, difference_ci, improvement, iqm_ci, mean_ci, seeds_split
-from harness.store import CHECKSUMS, Store
+from harness.store import NOT_TABULATED, Store
 from harness.tables import to_csv, to_markdown
 
 PER_RUN_FIRST = ("run_id", "algorithm", "env", "reward", "seed", "budget_unit", "budget", "status")
@@ -56,7 +56,7 @@ def per_run_rows(er: ExperimentRuns) -> tuple[list[dict[str, Any]], list[str]]:
         unit, budget = r.budget
         row: dict[str, Any] = {"run_id": r.run_id, "algorithm": r.cell[0], "env": r.cell[1], "reward": r.cell[2], "seed": r.spec["seed"]}
         row |= {"budget_unit": unit, "budget": budget, "status": r.status, "error": r.error}
-        row |= {k: v for k, v in r.summary.items() if k not in row and k not in CHECKSUMS and not isinstance(v, (dict, list))}
+        row |= {k: v for k, v in r.summary.items() if k not in row and k not in NOT_TABULATED and not isinstance(v, (dict, list))}
         rows.append(row)
     keys = {k for row in rows for k in row}
     headline = [m for family in FAMILIES.values() for m in family.headline if m in keys]

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from harness import pool, ray_executor, registry
+from harness.cputime import CpuClock, busy_s
 from harness.envs import FAMILIES, headline_metrics
 from harness.errors import InputError, Interrupted
 from harness.plugin import Dependency, Resources, RunContext
@@ -31,7 +32,7 @@ from harness.provenance import provenance
 from harness.resolve import dependencies, needs, resolve_config
 from harness.resources import reserved
 from harness.spec import RunSpec, run_id
-from harness.store import CHECKPOINT, CHECKSUMS, METRICS, PROGRESS, REBUILT, Store
+from harness.store import CHECKPOINT, CHECKSUMS, CLOCKS, METRICS, NOT_TABULATED, PROGRESS, REBUILT, Store
 from harness.telemetry import MetricsLog, NonFinite, Recording, RecordingError, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
@@ -80,6 +81,7 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     threads = _set_threads()
     folder = store.run_dir(rid)
     resume, metrics, frame = None, None, 0
+    carried: tuple[float, float] | None = (0.0, 0.0)
     if not problem and algo.resumable and (folder / CHECKPOINT).exists():
         from harness import checkpoint
 
@@ -90,10 +92,11 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
                 raise ValueError("it belongs to another run")
             metrics = MetricsLog(folder / METRICS, keep_rows=meta["metrics_rows"], elapsed=meta["wall_s"])
             frame = int(meta.get("rollout_frame", 0))
+            carried = (float(meta["cpu_s"][0]), float(meta["cpu_s"][1])) if "cpu_s" in meta else None  # None: from before busy_s
             how = "" if algo.resume_exact else "; not bit for bit: the run notes where"
             notes.append(f"resumed from its checkpoint ({meta['metrics_rows']} evaluation points, {meta['wall_s']:.0f} s in{how})")
         except (InputError, KeyError, TypeError, ValueError, OSError) as exc:
-            resume = None
+            resume, metrics, frame, carried = None, None, 0, (0.0, 0.0)
             notes.append(f"its checkpoint could not be used ({exc}); starting again from zero")
     doc = {"run_id": rid, "spec": spec.to_dict(), "device": device, "record": record.as_dict()}
     doc["provenance"] = {**provenance(), "torch_threads": threads}
@@ -113,6 +116,7 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
         recording=recording,
         needs=provided,
         progress=progress,
+        cpu=CpuClock(carried) if carried is not None else None,
     )
     error, trace, figures = "", "", {}
     try:
@@ -138,7 +142,10 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     if not error:
         base = {"run_id": rid, "algorithm": spec.algorithm, "env": spec.env, "reward": spec.reward, "seed": spec.seed}
         try:
-            store.finish(rid, {**base, **figures, "wall_s": metrics.elapsed()})
+            clocks = {"wall_s": metrics.elapsed()}
+            if ctx.cpu is not None:
+                clocks["busy_s"] = busy_s(ctx.cpu.spent(), getattr(config, "workers", 1))
+            store.finish(rid, {**base, **figures, **clocks})
         except OSError as exc:
             error = f"its summary could not be written ({exc.strerror or exc})"
     error = (store.gone(rid) or error) if error else ""  # a folder deleted under the run says so, whatever failed first
@@ -178,7 +185,7 @@ def provide(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
 
 
 def _figures(summary: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in summary.items() if k not in ("wall_s", *CHECKSUMS)}
+    return {k: v for k, v in summary.items() if k not in (*CLOCKS, *CHECKSUMS)}
 
 
 def _provide(spec: RunSpec, root: str, device: str, record: RecordOptions) -> Outcome:
@@ -347,7 +354,7 @@ def sweep(
 
 TABLE_FIRST = ("episodes", "env_steps", *headline_metrics())
 TABLE_LAST = ("wall_s", "error")
-TABLE_DROP = CHECKSUMS
+TABLE_DROP = NOT_TABULATED
 
 
 def runs_table(outcomes: list[Outcome], profile: str) -> str:

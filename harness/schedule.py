@@ -109,12 +109,16 @@ def simulate(jobs: list[Job], cluster: Cluster) -> float:
     return now
 
 
+def fits(want: float, free: float, size: float) -> bool:
+    """The packing rule of the local pool (harness/pool.py), Ray and this simulation alike, for CPUs or
+    GPUs: a run starts where what it reserves fits in what is free of a node of `size`, or, bigger than the
+    whole node (the local pool only: check_fits refuses it on a cluster), once the node is idle: it runs alone."""
+    return want <= free + 1e-9 or (want > size and free >= size - 1e-9)
+
+
 def _place(job: Job, free_cpus: list[int], free_gpus: list[float], cluster: Cluster) -> int | None:
-    """The first node with room for `job` now, or None; a run bigger than the local pool needs it idle."""
+    """The first node with room for `job` now, or None."""
     for node in range(cluster.nodes):
-        if job.cpus > cluster.cpus or job.gpus > cluster.gpus:  # local only (check_fits): alone on an idle node
-            if free_cpus[node] == cluster.cpus and free_gpus[node] == cluster.gpus:
-                return node
-        elif job.cpus <= free_cpus[node] and job.gpus <= free_gpus[node] + 1e-9:
+        if fits(job.cpus, free_cpus[node], cluster.cpus) and fits(job.gpus, free_gpus[node], cluster.gpus):
             return node
     return None

@@ -34,6 +34,8 @@ from harness.spec import run_id as spec_run_id
 
 RECORDINGS = "recording_files"  # summary.json: {file name: {"bytes", "sha256"}} of each recording file at the run's end
 CHECKSUMS = ("metrics_sha256", "summary_sha256", RECORDINGS)  # summary.json's checks of its files: never figures
+CLOCKS = ("wall_s", "busy_s")  # summary.json's times of the run (wall clock, CPU time: harness/cputime.py): never figures
+NOT_TABULATED = (*CHECKSUMS, "busy_s")  # summary.json's fields no table shows: the checks, and the CPU time `estimate` reads
 SPEC, METRICS, SUMMARY, FAILED, CHECKPOINT = "spec.json", "metrics.csv", "summary.json", "failed.json", "checkpoint.pt"
 PROGRESS = "progress.json"  # how far a running run is (telemetry.ProgressFile); removed when it ends
 LOCK = ".rrlbench.lock"  # DIR/.rrlbench.lock: held (flock) by the one process that runs into the store

@@ -78,7 +78,7 @@ def tree_digest(root: Path) -> dict[str, str]:
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
 
 
-CLOCK = ("wall_s", "metrics_sha256", "summary_sha256", "recording_files")  # wall-clock columns, and the checksums of files that hold them
+CLOCK = ("wall_s", "busy_s", "metrics_sha256", "summary_sha256", "recording_files")  # run times, and checksums of files holding them
 
 
 def without_clock(summary: dict) -> dict:

@@ -56,6 +56,7 @@ def test_a_run_trains_and_evaluates_on_the_runs_seeds(whole):
     assert (
         out.summary["episodes"] == 6 and out.summary["env_steps"] == 300 and out.summary["success_rate"] == float(got[-1]["success_rate"])
     )
+    assert 0 < out.summary["busy_s"] < 10 * out.summary["wall_s"]  # its CPU time (harness/cputime.py), for `rrlbench estimate`
     ckpt = checkpoint(root, out.run_id)
     assert ckpt["progress"]["episodes"] == 6 and ckpt["buffer"]["n"] == 6 and ckpt["buffer"]["u"].shape == (6, 50, 4)  # sized to the budget
     assert ckpt["buffer"]["o"].shape == (6, 51, 25) and ckpt["buffer"]["g"].shape == (6, 50, 3)
@@ -80,9 +81,11 @@ def test_a_stopped_run_resumes_bit_for_bit(whole, tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         runner.execute(spec(), str(tmp_path))
     assert checkpoint(tmp_path, out.run_id)["progress"]["episodes"] == 3
+    carried = checkpoint(tmp_path, out.run_id)["resume_meta"]["cpu_s"]
     monkeypatch.undo()
     resumed = runner.execute(spec(), str(tmp_path))
     assert resumed.status == "done" and any("resumed from its checkpoint" in n for n in resumed.notes)
+    assert resumed.summary is not None and resumed.summary["busy_s"] > carried[0] > 0  # the CPU time before the stop counts
     assert rows(tmp_path, out.run_id) == rows(root, out.run_id)
     a, b = checkpoint(root, out.run_id), checkpoint(tmp_path, out.run_id)
     assert all(torch.equal(a["nets"][n][k], b["nets"][n][k]) for n in a["nets"] for k in a["nets"][n])

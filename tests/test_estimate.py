@@ -133,16 +133,32 @@ def test_an_episodes_budget_counts_the_steps_an_episode_takes_and_the_share_a_sc
 # ---------------------------------------------------------------- a store, the command
 
 
-def cartpole_store(root: Path, walls: dict[int, float]) -> list[RunSpec]:
-    """fig11-lite's smoke runs of a3c on CartPole, seeds `walls` complete in `root` with those wall clocks."""
+def cartpole_store(root: Path, walls: dict[int, float], busy: dict[int, float] | None = None) -> list[RunSpec]:
+    """fig11-lite's smoke runs of a3c on CartPole, seeds `walls` complete in `root` with those wall clocks
+    (and CPU times `busy`, where given)."""
     reg = registry.load()
     exp = load_experiment("fig11-lite")
     specs = [resolve(s, reg)[0] for s in exp.runs("smoke", seeds=4) if s.algorithm == "a3c" and s.env == "cartpole"]
     for spec in specs:
         if spec.seed in walls:
             rows = [{"episode": 0, "env_step": 0, "wall_s": 1.0}, {"episode": 90, "env_step": 2000, "wall_s": walls[spec.seed]}]
-            write_run(root, spec, rows)
+            write_run(root, spec, rows, {"busy_s": busy[spec.seed]} if busy and spec.seed in busy else None)
     return specs
+
+
+def test_a_pace_reads_a_runs_cpu_time_where_it_kept_one(tmp_path):
+    """Two runs made on a busy machine (wall clock 60 s) whose own processes ran 20 s: the pace reads 20."""
+    specs = cartpole_store(tmp_path, {0: 60.0, 1: 60.0}, busy={0: 20.0, 1: 20.0})
+    got = estimate(specs, tmp_path, Cluster(1, 2, local=True), registry.load())
+    assert [r.seconds for r in got.todo] == [pytest.approx(20.0)] * 2
+    assert got.todo[0].pace is not None and got.todo[0].pace.by_cpu_time == 2
+    out = cli("estimate", "fig11-lite", "--profile", "smoke", "--seeds", "4", "--results", str(tmp_path))
+    assert "(by their CPU time)" in out.stdout, out.stdout
+    mixed = cartpole_store(tmp_path / "mixed", {0: 60.0, 1: 60.0}, busy={0: 20.0})  # one run from before busy_s was kept
+    pace = estimate(mixed, tmp_path / "mixed", Cluster(1, 2, local=True), registry.load()).todo[0].pace
+    assert pace is not None and pace.by_cpu_time == 1 and pace.seconds(mixed[2]) == pytest.approx(40.0)  # the median of 20 and 60
+    out = cli("estimate", "fig11-lite", "--profile", "smoke", "--seeds", "4", "--results", str(tmp_path / "mixed"))
+    assert "(by their CPU time of 1, wall clock of 1)" in out.stdout, out.stdout
 
 
 def test_estimate_skips_complete_runs_and_simulates_the_rest(tmp_path):

@@ -160,7 +160,7 @@ eval_episodes = 2
 config = { workers = 1, bc_approach_episodes = 4, bc_manipulate_episodes = 2, bc_retract_episodes = 2 }
 """
 TOO_BIG = NO_SHARED.replace('name = "no-shared"', 'name = "too-big"')
-CLOCK = {"wall_s", "metrics_sha256", "summary_sha256"}
+CLOCK = {"wall_s", "busy_s", "metrics_sha256", "summary_sha256"}
 
 
 def table(path: Path) -> list[dict[str, str]]:
