@@ -243,7 +243,14 @@ def test_a_run_folder_deleted_while_its_run_goes_is_never_a_half_run_counted_com
     (folder,) = runs.iterdir()
     import shutil
 
-    shutil.rmtree(folder)
+    for _ in range(50):  # the run may write a file into it while rmtree empties it: again, as a user would
+        try:
+            shutil.rmtree(folder)
+            break
+        except OSError:
+            time.sleep(0.01)
+    else:
+        pytest.fail(f"{folder} could not be deleted while its run went")
     assert proc.wait(timeout=120) == 1  # the run failed: its folder is gone
     assert not folder.exists() or not (folder / "summary.json").exists()
     again = cli("run", *COUNTER_RUN, "--results", str(res), plugins=True)
