@@ -6,6 +6,8 @@ this process and of the worker processes it has ended and waited for (Hogwild wo
 training ends), carried across a resume like the wall clock. `busy_s` turns the two into the run's
 time on idle cores that it reserved for itself: the longer of this process's own CPU time and one
 worker's mean. summary.json keeps it as `busy_s`, which `rrlbench estimate` reads (harness/estimate.py).
+A worker counts once waited for, so a Hogwild run resumed after a crash misses its workers' seconds
+before the crash (they were never waited for): its `busy_s` is short by that much.
 """
 
 from __future__ import annotations
