@@ -12,8 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from harness import registry
-from harness.estimate import RunEstimate, SweepEstimate, duration, estimate, measure_command, workers_of
+from harness.estimate import RunEstimate, SweepEstimate, duration, estimate, measure_command
 from harness.resolve import resolve
+from harness.resources import workers_of
 from harness.schedule import Cluster, parse_cluster
 from harness.spec import load_experiment
 

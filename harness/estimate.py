@@ -27,7 +27,7 @@ from harness.envs import FAMILIES
 from harness.plugin import Resources
 from harness.registry import Registry
 from harness.resolve import dependencies
-from harness.resources import reserved
+from harness.resources import reserved, workers_of
 from harness.results import stored_runs
 from harness.schedule import Cluster, Job, check_fits, simulate
 from harness.spec import RunSpec, run_id
@@ -91,12 +91,6 @@ class Measured:
         if isinstance(episodes, int) and episodes > 0:
             return min(1.0, self.episodes / episodes)
         return None
-
-
-def workers_of(config: dict[str, Any]) -> int:
-    """The processes that step envs in parallel: a config's `workers` (Hogwild), else 1."""
-    value = config.get("workers")
-    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 1 else 1
 
 
 def measured_runs(root: Path) -> list[Measured]:

@@ -6,6 +6,8 @@ these per task, and `rrlbench estimate` simulates that scheduling.
 
 from __future__ import annotations
 
+from typing import Any
+
 from harness import registry
 from harness.errors import InputError
 from harness.plugin import Resources
@@ -31,3 +33,10 @@ def reserved(spec: RunSpec, device: str = "cpu", reg: Registry | None = None) ->
         if not isinstance(want, Resources):
             raise InputError(f"plugin {algo.name!r} declares its resources as {want!r}, not a harness.plugin.Resources")
     return Resources(want.cpus, want.gpus if device == "cuda" else 0.0)
+
+
+def workers_of(config: Any) -> int:
+    """The processes that step envs in parallel in a run of `config` (a config object or the dict a spec
+    keeps): its `workers` (Hogwild), else 1. A run's CPU time per worker and an estimate's pace read this."""
+    value = config.get("workers") if isinstance(config, dict) else getattr(config, "workers", None)
+    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 1 else 1

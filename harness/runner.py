@@ -30,7 +30,7 @@ from harness.plugin import Dependency, Resources, RunContext
 from harness.progress import ProgressFile, SweepDisplay
 from harness.provenance import provenance
 from harness.resolve import dependencies, needs, resolve_config
-from harness.resources import reserved
+from harness.resources import reserved, workers_of
 from harness.spec import RunSpec, run_id
 from harness.store import CHECKPOINT, CHECKSUMS, CLOCKS, METRICS, NOT_TABULATED, PROGRESS, REBUILT, Store
 from harness.telemetry import MetricsLog, NonFinite, Recording, RecordingError, RecordOptions
@@ -144,7 +144,7 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
         try:
             clocks = {"wall_s": metrics.elapsed()}
             if ctx.cpu is not None:
-                clocks["busy_s"] = busy_s(ctx.cpu.spent(), getattr(config, "workers", 1))
+                clocks["busy_s"] = busy_s(ctx.cpu.spent(), workers_of(config))
             store.finish(rid, {**base, **figures, **clocks})
         except OSError as exc:
             error = f"its summary could not be written ({exc.strerror or exc})"

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import PLUGINS, cli, private_net_available
+from conftest import CLOCK, PLUGINS, cli, private_net_available
 
 pytest.importorskip("ray")
 pytestmark = [
@@ -34,7 +34,6 @@ eval_every = 2
 [profiles.quick.algorithms]
 bc-separate-freeze = { eval_episodes = 2, config = { approach_episodes = 4, manipulate_episodes = 2, retract_episodes = 2 } }
 """
-CLOCK = {"wall_s", "busy_s", "metrics_sha256", "summary_sha256"}
 QUICK = "[profiles.quick]\nepisodes = 2\n"
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import cli, private_net_available
+from conftest import CLOCK, cli, private_net_available
 from harness.provenance import provenance
 
 pytest.importorskip("ray")
@@ -160,7 +160,6 @@ eval_episodes = 2
 config = { workers = 1, bc_approach_episodes = 4, bc_manipulate_episodes = 2, bc_retract_episodes = 2 }
 """
 TOO_BIG = NO_SHARED.replace('name = "no-shared"', 'name = "too-big"')
-CLOCK = {"wall_s", "busy_s", "metrics_sha256", "summary_sha256"}
 
 
 def table(path: Path) -> list[dict[str, str]]:

@@ -11,8 +11,8 @@ from harness import registry
 from harness.errors import InputError
 from harness.plugin import Resources
 from harness.registry import Registry
-from harness.resolve import resolve
-from harness.resources import reserved
+from harness.resolve import resolve, resolve_config
+from harness.resources import reserved, workers_of
 from harness.spec import RunSpec
 
 
@@ -40,6 +40,15 @@ def test_a_hogwild_run_reserves_its_workers_and_its_evaluating_process_and_the_g
 def test_a_hogwild_run_at_its_default_workers_reserves_them_too():
     s = spec("a3c", "cartpole")
     assert reserved(s).cpus == registry.load().algorithm("a3c").config().workers + 1
+
+
+def test_a_runs_workers_read_the_same_from_its_config_object_and_from_the_dict_its_spec_keeps():
+    reg = registry.load()
+    a3c = resolve_config(reg.algorithm("a3c"), {"workers": 4})
+    assert workers_of(a3c) == workers_of(dataclasses.asdict(a3c)) == 4
+    ddpg = resolve_config(reg.algorithm("ddpg-her"), {})
+    assert workers_of(ddpg) == workers_of(dataclasses.asdict(ddpg)) == 1  # no Hogwild: one process
+    assert workers_of({"workers": True}) == workers_of({"workers": 0}) == workers_of({}) == 1  # not a count
 
 
 @pytest.mark.parametrize(
