@@ -30,6 +30,7 @@ from harness.atomic import atomic_write_text
 from harness.errors import InputError
 from harness.plugin import Resources
 from harness.provenance import git_environment
+from harness.schedule import refuse_unplaceable
 
 # A run whose Ray worker or node died (not one that raised) is tried again up to this many times. That is
 # safe: a run is idempotent and resumable (execute skips a finished run, resumes a checkpointed one and
@@ -165,14 +166,7 @@ def check(cluster: Cluster, runs: dict[str, Resources]) -> None:
     """One sentence, before any run starts, for a run that no alive node could ever take."""
     for rid, want in runs.items():
         asked = cluster.ask(want)
-        if asked.cpus > cluster.cpus:
-            why = f"more than any node of the cluster has (the largest: {cluster.cpus:g})"
-            raise InputError(f"run {rid} reserves {want.cpus} CPUs (its plugin's `resources`), {why}; use larger nodes or fewer workers")
-        if asked.gpus > cluster.gpus:
-            has = f"the largest node has {cluster.gpus:g}" if cluster.gpus else "no node has one"
-            raise InputError(f"run {rid} reserves {want.gpus:g} GPU under --device cuda, but {has}; use --device cpu or a GPU node")
-        if not any(asked.cpus <= c and asked.gpus <= g for c, g in cluster.nodes):
-            raise InputError(f"run {rid} reserves {want.cpus} CPUs and {want.gpus:g} GPU under --device cuda, but no node has both")
+        refuse_unplaceable(f"run {rid}", asked.cpus, asked.gpus, cluster.nodes)
 
 
 def release(root: str) -> None:

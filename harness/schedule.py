@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import heapq
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from harness.errors import InputError
@@ -70,10 +71,22 @@ def check_fits(jobs: list[Job], cluster: Cluster) -> None:
     if cluster.local:
         return
     for job in jobs:
-        if job.cpus > cluster.cpus or job.gpus > cluster.gpus:
-            want = f"{job.cpus} CPUs" + (f" and {job.gpus:g} GPU" if job.gpus else "")
-            have = f"{cluster.cpus} CPUs" + (f" and {cluster.gpus} GPUs" if job.gpus else "")
-            raise InputError(f"a run of {job.name} reserves {want}, more than any node of {cluster.nodes} x {have} has: no node can run it")
+        refuse_unplaceable(f"a run of {job.name}", job.cpus, job.gpus, [(cluster.cpus, cluster.gpus)] * cluster.nodes)
+
+
+def refuse_unplaceable(name: str, cpus: float, gpus: float, nodes: Sequence[tuple[float, float]]) -> None:
+    """The one sentence, for the estimate and for a Ray sweep before any run starts, when no node of
+    `nodes` ((CPUs, GPUs) each) can take the run `name` that reserves `cpus` CPUs and `gpus` GPUs."""
+    most_cpus = max((c for c, _ in nodes), default=0.0)
+    most_gpus = max((g for _, g in nodes), default=0.0)
+    if cpus > most_cpus:
+        why = f"more than any node of the cluster has (the largest: {most_cpus:g})"
+        raise InputError(f"{name} reserves {cpus:g} CPUs (its plugin's `resources`), {why}; use larger nodes or fewer workers")
+    if gpus > most_gpus:
+        has = f"the largest node has {most_gpus:g}" if most_gpus else "no node has one"
+        raise InputError(f"{name} reserves {gpus:g} GPU under --device cuda, but {has}; use --device cpu or a GPU node")
+    if not any(cpus <= c and gpus <= g for c, g in nodes):
+        raise InputError(f"{name} reserves {cpus:g} CPUs and {gpus:g} GPU under --device cuda, but no node has both")
 
 
 def simulate(jobs: list[Job], cluster: Cluster) -> float:

@@ -40,7 +40,8 @@ def test_a_two_cpu_run_never_runs_beside_another_on_two_cpus():
 
 
 def test_a_run_bigger_than_every_node_is_refused_on_a_cluster_and_runs_alone_locally():
-    with pytest.raises(InputError, match="reserves 3 CPUs, more than any node of 1 x 2 CPUs has"):
+    says = r"^a run of .* reserves 3 CPUs \(its plugin's `resources`\), more than any node of the cluster has \(the largest: 2\)"
+    with pytest.raises(InputError, match=says):
         simulate(jobs((3, 10.0)), ONE_BY_TWO)
     local = Cluster(1, 2, 0, local=True)
     assert simulate(jobs((3, 10.0), (1, 4.0), (1, 4.0)), local) == 14.0  # alone, then the two 1-CPU runs together
@@ -185,13 +186,16 @@ def test_the_command_prints_the_runs_the_sweep_and_what_is_missing(tmp_path):
     assert "2 x 2 CPUs (Ray)" in out.stdout and "runs have no pace and are left out" in out.stdout
 
 
+TOO_BIG_FOR_4X16 = "reserves 17 CPUs (its plugin's `resources`), more than any node of the cluster has (the largest: 16)"
+
+
 @pytest.mark.parametrize(
     "args, says",
     [
         (["fig13"], "unknown experiment 'fig13'"),
         (["fig12", "--profile", "nope"], "has no profile 'nope'"),
         (["fig12", "--cluster", "4x16x"], "--cluster expects NODESxCPUS"),
-        (["fig11", "--profile", "thesis", "--cluster", "4x16"], "reserves 17 CPUs, more than any node of 4 x 16 CPUs has"),
+        (["fig11", "--profile", "thesis", "--cluster", "4x16"], TOO_BIG_FOR_4X16),
         (["fig12", "--device", "cuda", "--cluster", "1x16"], "--device cuda needs GPUs"),
         (["fig12", "--executor", "local", "--cluster", "2x16"], "local pool runs on one machine"),
     ],
