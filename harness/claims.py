@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.claimsfile import RULES, THESIS, Claim, claims_from, experiment_claims, load_claims, parse_claims, reading
+from harness.claimsfile import RULES, THESIS, Claim, claims_from, experiment_claims, load_claims, parse_claims, profile_claims, reading
 from harness.results import ExperimentRuns, Run, metric_bounds, value_at_budget
 from harness.stats import (
     ALPHA,
@@ -53,7 +53,8 @@ from harness.tables import format_cell
 # The claims files (parsing, validation) live in harness.claimsfile; their names are re-exported here.
 __all__ = [
     "ABOVE", "BELOW", "CLAIM_COLUMNS", "RULES", "THESIS", "VERDICTS", "Claim", "Verdict", "claim_rows", "claims_from",
-    "evaluation_episodes", "experiment_claims", "judge", "load_claims", "parse_claims", "reading", "readings", "tally",
+    "evaluation_episodes", "experiment_claims", "judge", "load_claims", "parse_claims", "profile_claims", "reading", "readings",
+    "tally",
 ]  # fmt: skip
 
 CLAIM_COLUMNS = (

@@ -168,6 +168,21 @@ def experiment_claims(exp: Experiment, shipped: list[Claim] | None = None) -> li
     return out
 
 
+def profile_claims(exp: Experiment, profile: str, claims: list[Claim]) -> list[Claim]:
+    """The claims a profile's report judges: each whose cells the profile runs, and each whose cells no
+    profile of the experiment runs (there it says "not run"). A claim on cells that only other profiles run
+    is judged in their reports, not in this one too (her-lite: FetchReach's claims under quick, FetchPush's
+    under push, each report apart), so a claim is never "not run" in one section and judged in another."""
+
+    def runs(name: str, claim: Claim) -> bool:
+        prof = exp.profiles[name]
+        wanted = [(claim.algorithm, claim.reward)] + ([claim.than] if claim.than else [])
+        cells = [(label, env, reward) for label, env, reward in exp.cells() if not claim.env or env == claim.env]
+        return all(any((label, reward) == cell and prof.includes(label, env, reward) for label, env, reward in cells) for cell in wanted)
+
+    return [c for c in claims if runs(profile, c) or not any(runs(name, c) for name in exp.profiles)]
+
+
 def reading(claim: Claim, original: Claim) -> tuple[str, str]:
     """(the original's algorithm, the restating claim's) for the one cell the two read differently."""
     if claim.algorithm != original.algorithm:

@@ -25,6 +25,7 @@ from harness.claims import (
     evaluation_episodes,
     experiment_claims,
     judge,
+    profile_claims,
     readings,
     tally,
 )
@@ -275,7 +276,7 @@ def report_experiment(root: Path, exp: Experiment, profile: str | None = None, c
     pairs = pair_rows(er)
     atomic_write_text(tables / "pairs.csv", to_csv(pairs, PAIR_COLUMNS))
     atomic_write_text(tables / "pairs.md", to_markdown(pairs, PAIR_COLUMNS))
-    verdicts = [judge(c, er) for c in claims]
+    verdicts = [judge(c, er) for c in profile_claims(exp, er.profile, claims)]
     atomic_write_text(tables / "claims.csv", to_csv(claim_rows(verdicts), CLAIM_COLUMNS))
     atomic_write_text(tables / "claims.md", to_markdown(claim_rows(verdicts), CLAIM_COLUMNS))
     # the thesis's plotted measure of a cell, where a claim judges it on one beside a second (`also`)

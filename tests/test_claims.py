@@ -5,11 +5,12 @@ floor from the evaluation episodes, and an experiment file's own claims."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 
-from harness.claims import BELOW, VERDICTS, Claim, experiment_claims, judge, load_claims, parse_claims, readings
+from harness.claims import BELOW, VERDICTS, Claim, experiment_claims, judge, load_claims, parse_claims, profile_claims, readings
 from harness.errors import InputError
 from harness.results import ExperimentRuns, Run
 from harness.spec import load_experiment
@@ -399,3 +400,19 @@ def test_a_claim_naming_its_env_judges_that_env_s_cells_only():
     assert judge(claims["her-lite-push-50"], er).verdict.startswith("contradicted (ours below")
     reach_only = ExperimentRuns(er.experiment, "quick", [r for r in runs if r.spec["env"] == "fetch-reach"], "run id", er.cells[:1])
     assert judge(claims["her-lite-push-beats-random"], reach_only).verdict == "not run"
+
+
+def test_a_profile_reports_the_claims_it_runs_and_those_no_profile_runs():
+    """her-lite's quick profile runs FetchReach, push FetchPush: each report judges its own claims only."""
+    exp = load_experiment("her-lite")
+    claims = experiment_claims(exp)
+    ids = lambda profile: [c.id for c in profile_claims(exp, profile, claims)]  # noqa: E731
+    assert ids("quick") == ["her-lite-reach-90", "her-lite-reach-beats-random"]
+    assert ids("push") == ["her-lite-push-50", "her-lite-push-beats-random"]
+    assert ids("smoke") == [c.id for c in claims]  # it runs every cell
+    # The README's tour runs A3C and random on CartPole: the claim comparing ICM with A3C there is quick's.
+    tour = load_experiment("fig11-lite")
+    assert [c.id for c in profile_claims(tour, "tour", experiment_claims(tour))] == ["fig11-lite-a3c-dense-learns"]
+    # A claim on a cell no profile runs stays in every report, where it says "not run".
+    orphan = dataclasses.replace(claims[0], id="orphan", algorithm="nothing")
+    assert "orphan" in [c.id for c in profile_claims(exp, "quick", [orphan])]
