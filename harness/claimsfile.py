@@ -176,9 +176,8 @@ def profile_claims(exp: Experiment, profile: str, claims: list[Claim]) -> list[C
 
     def runs(name: str, claim: Claim) -> bool:
         prof = exp.profiles[name]
-        wanted = [(claim.algorithm, claim.reward)] + ([claim.than] if claim.than else [])
-        cells = [(label, env, reward) for label, env, reward in exp.cells() if not claim.env or env == claim.env]
-        return all(any((label, reward) == cell and prof.includes(label, env, reward) for label, env, reward in cells) for cell in wanted)
+        ran = {(label, reward) for label, env, reward in exp.cells() if claim.env in ("", env) and prof.includes(label, env, reward)}
+        return all(cell in ran for cell in [(claim.algorithm, claim.reward)] + ([claim.than] if claim.than else []))
 
     return [c for c in claims if runs(profile, c) or not any(runs(name, c) for name in exp.profiles)]
 
