@@ -198,9 +198,13 @@ def section(er: ExperimentRuns, aggregate: list[dict[str, Any]], verdicts: list[
             by_figure.setdefault(v.claim.figure, []).append(v)
         if len(by_figure) > 1:
             parts.append("\n".join(f"- {figure}: {tally(vs)}" for figure, vs in by_figure.items()) + "\n")
-        sources = sorted({f"{v.claim.id}: {v.claim.source}" for v in verdicts if v.claim.source})
-        if sources:
-            parts.append("Not from the thesis text: " + "; ".join(sources) + ".\n")
+        by_source: dict[str, list[str]] = {}  # claims that share a source named once, in the claims' order
+        for v in verdicts:
+            if v.claim.source:
+                by_source.setdefault(v.claim.source, []).append(v.claim.id)
+        if by_source:
+            sources = "; ".join(f"{', '.join(ids)}: {source}" for source, ids in by_source.items())
+            parts.append(f"Not from the thesis text: {sources}.\n")
         rows = [r | {"verdict": r["verdict"] + (f" ({r['caveat']})" if r["caveat"] else "")} for r in claim_rows(verdicts)]
         shown = (
             "claim", "figure", "metric", "budget", "thesis", "ours", "ci_low", "ci_high", "method", "n_seeds", "values",

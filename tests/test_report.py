@@ -134,6 +134,11 @@ def test_fig12_tables_exact_with_failed_and_missing_runs(tmp_path):
     assert "ddpg-her ran 8 episodes, the claim is about 20000 episodes" in claims["fig12-e2e-60-ddpg-her"]["why"]
     assert "read as `bc-e2e`: " in text and "(fig12-e2e-60, fig12-separate-freeze-beats-e2e, fig12-separate-beats-e2e)" in text
     assert "read as `ddpg-her`: " in text and "the numbers support neither reading yet" in text
+    # ddpg-her beside the published one-process curve: three claims of one source, the source named once
+    one_worker = [f"fig12-ddpg-her-one-worker-{b}" for b in (5000, 10000, 20000)]
+    assert all(claims[c]["verdict"] == "inconclusive at this budget" for c in one_worker)
+    assert f"Not from the thesis text: {', '.join(one_worker)}: the one-process openai/baselines runs" in text
+    assert text.count("logged in kaixindelele/RHER") == 1
     # A report is rebuilt the same: byte-identical tables, the runs untouched.
     runs_before = tree_digest(root / "runs")
     before = tree_digest(root / "tables")
