@@ -408,7 +408,7 @@ def test_a_profile_reports_the_claims_it_runs_and_those_no_profile_runs():
     claims = experiment_claims(exp)
     ids = lambda profile: [c.id for c in profile_claims(exp, profile, claims)]  # noqa: E731
     assert ids("quick") == ["her-lite-reach-90", "her-lite-reach-beats-random"]
-    assert ids("push") == ["her-lite-push-50", "her-lite-push-beats-random"]
+    assert ids("push") == ["her-lite-push-50", "her-lite-push-beats-random", "her-lite-push-one-worker-5000"]
     assert ids("smoke") == [c.id for c in claims]  # it runs every cell
     # The README's tour runs A3C and random on CartPole: the claim comparing ICM with A3C there is quick's.
     tour = load_experiment("fig11-lite")
