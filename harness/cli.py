@@ -108,6 +108,7 @@ def build_parser() -> Parser:
         "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="record_rollouts=N, record_every=K, record=false"
     )
     p.add_argument("--no-report", action="store_true", help="do not rebuild the experiment's report afterwards")
+    p.add_argument("--only", action="append", default=[], metavar="ALGORITHM", help="run only this algorithm's runs (repeatable)")
     p.add_argument(
         "--compare-with",
         type=folder,
@@ -256,7 +257,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     config, record = split_options(parse_sets(args.sets))
     if config:
         raise InputError(f"reproduce --set takes the recording options only ({', '.join(OPTION_KEYS)}), not {next(iter(config))!r}")
-    specs = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # validate all before any runs
+    every = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # validate all before any runs
+    specs = runner.select(every, args.only, f"the {profile} profile of {exp.name}")
     store = Store(args.results)
     tables = store.table_dir(exp.report_name(profile))
     store.check_writable()
@@ -272,7 +274,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             )
     for o in outcomes:
         show(o, store)
-    atomic_write_text(tables / "runs.csv", runner.runs_table(outcomes, profile))
+    atomic_write_text(tables / "runs.csv", runner.profile_table(every, outcomes, str(store.root), profile))
     count = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "failed", "pending")}
     summary = f"{count['done']} ran, {count['skipped']} already complete, {count['failed']} failed"
     if count["pending"]:

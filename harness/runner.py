@@ -357,6 +357,23 @@ TABLE_LAST = ("wall_s", "error")
 TABLE_DROP = NOT_TABULATED
 
 
+def select(specs: list[RunSpec], names: list[str], what: str) -> list[RunSpec]:
+    """The specs of the algorithms (or variants, by label) named by `reproduce --only`; all when none is."""
+    if not names:
+        return specs
+    labels = list(dict.fromkeys(s.label for s in specs))
+    if unknown := [n for n in names if n not in labels]:
+        raise InputError(f"--only {unknown[0]}: {what} runs no such algorithm (it runs {', '.join(labels)})")
+    return [s for s in specs if s.label in names]
+
+
+def profile_table(specs: list[RunSpec], outcomes: list[Outcome], root: str, profile: str) -> str:
+    """runs.csv of a profile's runs (`specs`): the sweep's `outcomes`, the runs it left out (--only) as stored."""
+    ran = {o.run_id: o for o in outcomes}
+    table = ran | {o.run_id: o for o in stored([s for s in specs if run_id(s) not in ran], root)}
+    return runs_table([table[r] for r in dict.fromkeys(map(run_id, specs))], profile)
+
+
 def runs_table(outcomes: list[Outcome], profile: str) -> str:
     """One row per run of the sweep: its spec, status, summary figures (headline ones first) or error."""
     rows: list[dict[str, Any]] = []

@@ -182,3 +182,19 @@ def test_no_run_tables_what_is_stored_and_runs_nothing(tmp_path):
     assert status.returncode == 1 and "0 ran, 2 already complete, 1 failed" in status.stdout
     assert [r["status"] for r in csv.DictReader(table.open())] == ["complete", "failed", "complete"]
     assert tree_digest(res / "runs") == runs
+
+
+def test_only_runs_the_named_algorithms_runs_and_tables_the_whole_profile(tmp_path):
+    """fig12's thesis seeds of ddpg-her run apart from its BC runs: `--only ddpg-her` runs those and
+    nothing else, and the profile's table still lists every run, the rest as the store holds them."""
+    res = tmp_path / "results"
+    out = cli("reproduce", "fig12", "--profile", "smoke", "--only", "ddpg-her", "--workers", "1", "--no-report", "--results", str(res))
+    assert out.returncode == 0, out.stderr
+    assert "3 ran, 0 already complete, 0 failed" in out.stdout
+    assert sorted(p.name.split("_")[0] for p in (res / "runs").iterdir()) == ["ddpg-her"] * 3
+    rows = list(csv.DictReader((res / "tables" / "fig12" / "runs.csv").open()))
+    assert len(rows) == 18 and {r["status"] for r in rows if r["algorithm"] == "ddpg-her"} == {"complete"}
+    assert {r["status"] for r in rows if r["algorithm"] != "ddpg-her"} == {"pending"}
+    bad = cli("reproduce", "fig12", "--profile", "smoke", "--only", "ddpg", "--results", str(res))
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
+    assert "--only ddpg: the smoke profile of fig12 runs no such algorithm (it runs bc-e2e, ddpg-her," in bad.stderr
