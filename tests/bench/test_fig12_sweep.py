@@ -9,23 +9,19 @@ the limit is a ratio of at least 1 / 1.5 = 0.67.
 
 Opt-in, as the thesis profile takes hours here (the BC cells ~4 h on 2 cores, DDPG+HER ~3 h a seed more):
 `nox -s bench-fig12 -- [PROFILE] [ALGORITHM,...] [SEEDS]` sets RRLBENCH_BENCH_FIG12 (the profile),
-RRLBENCH_BENCH_FIG12_ALGORITHMS (a subset of fig12's algorithms; all of them when empty) and
+RRLBENCH_BENCH_FIG12_ALGORITHMS (a subset of fig12's algorithms, run with `--only`; all of them when empty) and
 RRLBENCH_BENCH_FIG12_SEEDS (`--seeds`; the profile's when empty).
 """
 
 from __future__ import annotations
 
 import os
-import re
 import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
-
-from harness.spec import load_experiment
 
 from .conftest import RATES, RAW_STEPS, SWEEP_LINES, SWEEP_RATIOS
 from .sweep_steps import per_algorithm
@@ -36,7 +32,6 @@ ALGORITHMS = [a for a in os.environ.get("RRLBENCH_BENCH_FIG12_ALGORITHMS", "").s
 SEEDS = os.environ.get("RRLBENCH_BENCH_FIG12_SEEDS", "")  # the profile's own when empty
 WORKERS = 2
 RAW_PASSES = 7
-FIG12 = Path(__file__).parents[2] / "harness" / "experiments" / "fig12.toml"
 
 
 def sweep_label(profile: str, algorithms: list[str], seeds: str) -> str:
@@ -47,24 +42,6 @@ def sweep_label(profile: str, algorithms: list[str], seeds: str) -> str:
 
 if PROFILE:
     SWEEP_RATIOS.append((sweep_label(PROFILE, ALGORITHMS, SEEDS), "fig12_sweep", "fig12_limit", ">= 0.67"))
-
-
-def experiment_file(tmp_path: Path, algorithms: list[str]) -> Path:
-    """fig12.toml as it is, or with its grid cut to `algorithms` (under a name of its own: the CLI refuses a
-    built-in's name); the run ids, and so the runs, are the same."""
-    text = FIG12.read_text()
-    if algorithms:
-        every = {algorithm for algorithm, _, _ in load_experiment("fig12").cells()}
-        assert set(algorithms) <= every, f"fig12 has no algorithm {sorted(set(algorithms) - every)}"
-        text, grids = re.subn(r"(?m)^algorithms = \[.*\]$", f"algorithms = {algorithms!r}".replace("'", '"'), text)
-        assert grids == 1, "fig12.toml's grid is no longer one line: cut it another way"
-        for other in every - set(algorithms):  # and the profiles' settings of the others (the loader refuses them)
-            text = re.sub(rf"(?m)^{re.escape(other)} = \{{.*\}}\n", "", text)
-        text, names = re.subn(r'(?m)^name = "fig12"$', 'name = "bench-fig12"', text)
-        assert names == 1
-    path = tmp_path / "fig12.toml"
-    path.write_text(text)
-    return path
 
 
 @pytest.mark.skipif(not PROFILE, reason="opt-in (hours at the thesis profile): nox -s bench-fig12 -- [PROFILE] [ALGORITHMS] [SEEDS]")
@@ -78,7 +55,7 @@ def test_fig12_sweep_against_its_physics_limit(benchmark, tmp_path, raw_physics)
         return rates
 
     store = tmp_path / "store"
-    command = [sys.executable, "-m", "harness.cli", "reproduce", str(experiment_file(tmp_path, ALGORITHMS)), "--profile", PROFILE]
+    command = [sys.executable, "-m", "harness.cli", "reproduce", "fig12", "--profile", PROFILE, *[f"--only={a}" for a in ALGORITHMS]]
     command += ["--workers", str(WORKERS), "--results", str(store), "--no-report", *(["--seeds", SEEDS] if SEEDS else [])]
 
     def sweep() -> None:
