@@ -1,6 +1,7 @@
 """`rrlbench estimate`: what an experiment's sweep costs before it runs (harness/estimate.py), as lines.
 
-Its arguments and output live here so that harness/cli.py only registers the command.
+Its arguments and output live here so that harness/cli.py only registers the command. harness/estimate.py
+(and pandas, through the store's reader) loads when the command runs, not with every command's start.
 """
 
 from __future__ import annotations
@@ -9,14 +10,16 @@ import argparse
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from harness import registry
-from harness.estimate import RunEstimate, SweepEstimate, duration, estimate, measure_command
+from harness import registry, runner
 from harness.resolve import resolve
 from harness.resources import workers_of
 from harness.schedule import Cluster, parse_cluster
 from harness.spec import load_experiment
+
+if TYPE_CHECKING:
+    from harness.estimate import RunEstimate, SweepEstimate
 
 
 def add_parser(sub: Any, folder: Callable[[str], str], positive_int: Callable[[str], int]) -> None:
@@ -31,13 +34,17 @@ def add_parser(sub: Any, folder: Callable[[str], str], positive_int: Callable[[s
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="paces from runs made on this device")
     p.add_argument("--results", type=folder, default="results", help="the store whose runs give the paces, and skip when complete")
     p.add_argument("--all", action="store_true", help="count runs the store already holds too (the sweep into an empty store)")
+    p.add_argument("--only", action="append", default=[], metavar="ALGORITHM", help="price only this algorithm's runs (repeatable)")
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
+    from harness.estimate import estimate
+
     reg = registry.load()
     exp = load_experiment(args.experiment)
     profile = args.profile or exp.default_profile
-    specs = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # as reproduce resolves them; nothing runs
+    every = [resolve(s, reg)[0] for s in exp.runs(profile, args.seeds)]  # as reproduce resolves them; nothing runs
+    specs = runner.select(every, args.only, f"the {profile} profile of {exp.name}")
     local = None if args.executor is None else args.executor == "local"
     if args.cluster is None:
         cluster = Cluster(1, os.cpu_count() or 1, 0, local=local is not False)
@@ -60,6 +67,8 @@ def _label(r: RunEstimate) -> tuple[str, str, str, str, int, int]:
 
 def lines(result: SweepEstimate, name: str, root: Path, device: str = "cpu") -> list[str]:
     """The estimate as printed: a header, a group of lines per (algorithm, env, budget, workers), the sweep."""
+    from harness.estimate import duration, measure_command
+
     own = len(result.runs)
     skipped = f"{result.skipped} already complete in {root} (counted zero)" if result.skipped else f"none complete in {root} yet"
     out = [f"{name}: {own} runs, {skipped}; on {result.cluster}"]

@@ -19,7 +19,7 @@ from conftest import CLOCK, children, cli
 from harness.envs import mario
 
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
-SMALL = ["--eval-every", "100", "--eval-episodes", "1", "--set", "n_steps=20", "--set", "stall_steps=40"]
+SMALL = ["--eval-every", "200", "--eval-episodes", "1", "--set", "n_steps=20", "--set", "stall_steps=40"]
 
 
 def _step_once(model: torch.nn.Module, optimizer: hogwild.SharedAdam) -> None:

@@ -16,7 +16,7 @@ from harness.envs import FAMILIES, classic
 from harness.resolve import resolve
 from harness.spec import RunSpec
 
-LEARN_STEPS = 30_000  # the learning test's budget: under a minute on 2 cores
+LEARN_STEPS = 30_000  # the learning test's budget: about 2 min of a core (return ~20 at 12,000 steps, 500 here)
 LEARN_RETURN = 150.0  # far above random's ~20 (a broken advantage sign or optimiser stays near it)
 
 
@@ -102,6 +102,7 @@ def test_a3c_icm_runs_on_mountain_car_with_curiosity_alone(tmp_path):
     assert s["env_steps"] == 400 and s["success_rate"] in (0.0, 1.0) and s["return_int"] > 0
 
 
+@pytest.mark.slow
 def test_a3c_learns_cartpole(tmp_path):
     """One worker, fixed seed: deterministic. Flipping the advantage's sign or giving the worker an Adam
     of its own (updating its local copy, not the shared weights) leaves the return near random's."""

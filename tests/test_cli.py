@@ -61,9 +61,10 @@ def test_list_shows_plugins_and_experiments():
     assert "references" in data["experiments"]
 
 
-@pytest.fixture
-def store_with_a_run(tmp_path):
-    res = tmp_path / "results"
+@pytest.fixture(scope="module")
+def store_with_a_run(tmp_path_factory):
+    """One store for the module's bad-input tests: each checks it left the store as it found it."""
+    res = tmp_path_factory.mktemp("store") / "results"
     done = cli("run", "counter", "--env", "fetch-pick-place", "--results", str(res), plugins=True)
     assert done.returncode == 0, done.stderr
     return res
@@ -188,12 +189,13 @@ def test_only_runs_the_named_algorithms_runs_and_tables_the_whole_profile(tmp_pa
     """fig12's thesis seeds of ddpg-her run apart from its BC runs: `--only ddpg-her` runs those and
     nothing else, and the profile's table still lists every run, the rest as the store holds them."""
     res = tmp_path / "results"
-    out = cli("reproduce", "fig12", "--profile", "smoke", "--only", "ddpg-her", "--workers", "1", "--no-report", "--results", str(res))
+    only = ("reproduce", "fig12", "--profile", "smoke", "--seeds", "1", "--only", "ddpg-her", "--workers", "1", "--no-report")
+    out = cli(*only, "--results", str(res))
     assert out.returncode == 0, out.stderr
-    assert "3 ran, 0 already complete, 0 failed" in out.stdout
-    assert sorted(p.name.split("_")[0] for p in (res / "runs").iterdir()) == ["ddpg-her"] * 3
+    assert "1 ran, 0 already complete, 0 failed" in out.stdout
+    assert [p.name.split("_")[0] for p in (res / "runs").iterdir()] == ["ddpg-her"]
     rows = list(csv.DictReader((res / "tables" / "fig12" / "runs.csv").open()))
-    assert len(rows) == 18 and {r["status"] for r in rows if r["algorithm"] == "ddpg-her"} == {"complete"}
+    assert len(rows) == 6 and {r["status"] for r in rows if r["algorithm"] == "ddpg-her"} == {"complete"}
     assert {r["status"] for r in rows if r["algorithm"] != "ddpg-her"} == {"pending"}
     bad = cli("reproduce", "fig12", "--profile", "smoke", "--only", "ddpg", "--results", str(res))
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr

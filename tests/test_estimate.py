@@ -184,6 +184,9 @@ def test_the_command_prints_the_runs_the_sweep_and_what_is_missing(tmp_path):
     assert "from 2 run(s) of the same spec but the seed on an unrecorded CPU" in out.stdout  # synthetic runs name none
     assert "no pace" in out.stdout and "measure one: rrlbench run a3c-icm --env cartpole" in out.stdout
     assert "2 x 2 CPUs (Ray)" in out.stdout and "runs have no pace and are left out" in out.stdout
+    only = cli("estimate", "fig11-lite", "--profile", "smoke", "--seeds", "4", "--only", "a3c", "--results", str(tmp_path))
+    assert only.returncode == 0 and "2 x a3c on cartpole" in only.stdout, only.stdout
+    assert "a3c-icm" not in only.stdout and "random" not in only.stdout  # the runs reproduce --only a3c would run, no others
 
 
 TOO_BIG_FOR_4X16 = "reserves 17 CPUs (its plugin's `resources`), more than any node of the cluster has (the largest: 16)"
@@ -198,6 +201,7 @@ TOO_BIG_FOR_4X16 = "reserves 17 CPUs (its plugin's `resources`), more than any n
         (["fig11", "--profile", "thesis", "--cluster", "4x16"], TOO_BIG_FOR_4X16),
         (["fig12", "--device", "cuda", "--cluster", "1x16"], "--device cuda needs GPUs"),
         (["fig12", "--executor", "local", "--cluster", "2x16"], "local pool runs on one machine"),
+        (["fig12", "--only", "ddpg"], "--only ddpg: the quick profile of fig12 runs no such algorithm"),
     ],
 )
 def test_bad_input_is_one_sentence_and_exit_2(tmp_path, args, says):

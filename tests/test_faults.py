@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -150,12 +151,19 @@ def test_a3c_run_killed_midway_continues_from_its_checkpoint_and_says_where(tmp_
     assert summary["resumed_at"] == str(resumed_at) and summary["env_steps"] == steps[-1]
 
 
-@pytest.fixture
-def bc_run(tmp_path):
-    res = tmp_path / "results"
+@pytest.fixture(scope="module")
+def finished_bc_run(tmp_path_factory) -> Path:
+    res = tmp_path_factory.mktemp("bc") / "results"
     out = cli("run", *BC[:10], "8", "--set", "approach_episodes=4", "--set", "manipulate_episodes=2", "--set", "retract_episodes=2",
               "--results", str(res))  # fmt: skip
     assert out.returncode == 0, out.stderr
+    return res
+
+
+@pytest.fixture
+def bc_run(finished_bc_run, tmp_path):
+    """A store of its own for each test, holding a copy of one finished BC run (made once)."""
+    res = shutil.copytree(finished_bc_run, tmp_path / "results")
     (folder,) = (res / "runs").iterdir()
     return res, folder, json.loads((folder / "summary.json").read_text())
 
