@@ -91,6 +91,10 @@ def lines(result: SweepEstimate, name: str, root: Path, device: str = "cpu") -> 
         times = sorted(r.seconds for r in runs if r.seconds is not None)
         each = duration(times[0]) if duration(times[0]) == duration(times[-1]) else f"{duration(times[0])} to {duration(times[-1])}"
         out.append(f"{head}: about {each} each, reserving {reserves}")
+        if resuming := [r for r in runs if r.done]:
+            done = [f"{r.done:,}" for r in resuming]
+            at = done[0] if len(done) == 1 else f"{', '.join(done[:-1])} and {done[-1]}"
+            out.append(f"      ({len(resuming)} of them resume from their checkpoints, at {at} {unit}: only the rest is counted)")
         if first.pace.scaled_start_up(first.spec):
             once = f"{first.pace.budgets[0]:,.0f} {unit}" + (" per worker" if workers > 1 else "")
             out.append(f"      (its runs all had {once}: their start-up scales with the budget; a run of another budget sets it apart)")

@@ -16,6 +16,7 @@ those of the algorithm on the env. Nothing here runs anything.
 
 from __future__ import annotations
 
+import csv
 import json
 import statistics
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ from harness.resources import reserved, workers_of
 from harness.results import stored_runs
 from harness.schedule import Cluster, Job, check_fits, simulate
 from harness.spec import RunSpec, run_id
-from harness.store import SPEC, Store
+from harness.store import CHECKPOINT, METRICS, SPEC, Store
 
 FAR_BEYOND = 10  # a budget this many times the thesis's gets a note
 SPREAD = 1.5  # runs whose env steps per worker differ by this factor fit a start-up apart from the pace
@@ -136,11 +137,15 @@ class Pace:
         per = 1.0 if unit == "steps" else self.steps_per_episode
         return float(budget or 0) * per * self.used
 
-    def seconds(self, spec: RunSpec, cores: int | None = None) -> float:
-        """The run's wall clock; `cores` fewer than its workers (a run bigger than the machine) share them."""
+    def seconds(self, spec: RunSpec, cores: int | None = None, done: float = 0.0) -> float:
+        """The run's wall clock; `cores` fewer than its workers (a run bigger than the machine) share them;
+        `done` budget units already behind it (a run that resumes from its checkpoint) cost nothing but
+        the start-up."""
         workers = workers_of(spec.config)
         parallel = min(workers, cores) if cores else workers
-        return self.fixed_s + self.step_s * self.env_steps(spec) / parallel
+        budget = float(spec.budget[1] or 0) * self.used
+        left = max(0.0, 1.0 - done / budget) if budget > 0 else 1.0
+        return self.fixed_s + self.step_s * self.env_steps(spec) * left / parallel
 
     def scaled_start_up(self, spec: RunSpec) -> bool:
         """Whether `spec`'s budget is far from the one budget its runs had: their start-up (and first
@@ -225,6 +230,7 @@ class RunEstimate:
     pace: Pace | None
     seconds: float | None  # None: no pace
     complete: bool  # already complete in the store: it costs nothing
+    done: int = 0  # budget units behind it: an unfinished run that resumes from its checkpoint (resumes_at)
 
 
 @dataclass(frozen=True)
@@ -265,6 +271,20 @@ def measure_command(spec: RunSpec, root: Path, device: str = "cpu") -> str:
     return " ".join(parts)
 
 
+def resumes_at(folder: Path, spec: RunSpec, resumable: bool) -> int:
+    """Budget units an unfinished run of a resumable plugin has behind it: its last evaluation point in
+    metrics.csv where a checkpoint lies beside it (the runner resumes there; at most one point past the
+    checkpoint, if the run was stopped between the two writes), else 0. Reads no checkpoint."""
+    if not resumable or not (folder / CHECKPOINT).is_file():
+        return 0
+    try:
+        with (folder / METRICS).open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        return int(float(rows[-1]["episode" if spec.budget[0] == "episodes" else "env_step"])) if rows else 0
+    except (OSError, KeyError, ValueError, csv.Error):
+        return 0
+
+
 def estimate(
     specs: list[RunSpec], root: Path, cluster: Cluster, reg: Registry, device: str = "cpu", count_complete: bool = False
 ) -> SweepEstimate:
@@ -291,9 +311,10 @@ def estimate(
             rid = run_id(spec)
             want = reserved(spec, device, reg)
             pace = pace_for(spec, measured, device if want.gpus else None)  # a run on the CPU only: any device's runs
-            seconds = pace.seconds(spec, local_cores) if pace else None
             complete = done(rid)
-            runs.append(RunEstimate(spec, rid, want, pace, seconds, complete))
+            behind = 0 if complete or count_complete else resumes_at(store.run_dir(rid), spec, reg.algorithm(spec.algorithm).resumable)
+            seconds = pace.seconds(spec, local_cores, behind) if pace else None
+            runs.append(RunEstimate(spec, rid, want, pace, seconds, complete, behind))
             if not complete:
                 workers = workers_of(spec.config)
                 name = f"{spec.label} on {spec.env}" + (f" with {workers} workers" if workers > 1 else "")

@@ -175,6 +175,24 @@ def test_estimate_skips_complete_runs_and_simulates_the_rest(tmp_path):
     assert len(nothing.missing) == 4 and nothing.wall_s == 0.0
 
 
+def test_an_unfinished_run_costs_only_what_is_left_after_its_checkpoint(tmp_path):
+    """Seed 2 stopped at 1000 of its 2000 steps with a checkpoint beside its metrics: the rerun resumes
+    there, so half its time is counted. Seed 3 stopped there too but kept no checkpoint: it starts over."""
+    specs = cartpole_store(tmp_path, {0: 20.0, 1: 30.0, 2: 12.0, 3: 12.0})
+    for seed in (2, 3):
+        folder = tmp_path / "runs" / runner.run_id(specs[seed])
+        (folder / "summary.json").unlink()
+        (folder / "metrics.csv").write_text("episode,env_step,wall_s\n0,0,1.0\n45,1000,12.0\n")
+    (tmp_path / "runs" / runner.run_id(specs[2]) / "checkpoint.pt").write_bytes(b"weights")
+    got = estimate(specs, tmp_path, Cluster(1, 2, local=True), registry.load())
+    assert [(r.spec.seed, r.done, r.seconds) for r in got.todo] == [(2, 1000, pytest.approx(12.5)), (3, 0, pytest.approx(25.0))]
+    everything = estimate(specs, tmp_path, Cluster(1, 2, local=True), registry.load(), count_complete=True)
+    assert {r.done for r in everything.todo} == {0}  # --all: the sweep into an empty store
+    out = cli("estimate", "fig11-lite", "--profile", "smoke", "--seeds", "4", "--only", "a3c", "--results", str(tmp_path))
+    assert "2 x a3c on cartpole (dense), 2,000 steps: about 12 s to 25 s each" in out.stdout, out.stdout
+    assert "(1 of them resume from their checkpoints, at 1,000 steps: only the rest is counted)" in out.stdout
+
+
 def test_the_command_prints_the_runs_the_sweep_and_what_is_missing(tmp_path):
     cartpole_store(tmp_path, {0: 20.0, 1: 30.0})
     out = cli("estimate", "fig11-lite", "--profile", "smoke", "--seeds", "4", "--cluster", "2x2", "--results", str(tmp_path))
