@@ -11,7 +11,8 @@ machine), which separates start-up from the pace. A run's time is its CPU time o
 (`busy_s`, harness/cputime.py), which other work on the machine does not inflate, where it kept one and
 ran on the CPU; else its wall clock. Evaluation is part of the pace. The runs it draws on
 are the first of: those of the same spec but the seed, those of the same config (but `workers`),
-those of the algorithm on the env. Nothing here runs anything.
+those of the algorithm on the env. An unfinished run that will resume from its checkpoint costs its
+start-up and the rest of its budget (`resumes_at`). Nothing here runs anything.
 """
 
 from __future__ import annotations
