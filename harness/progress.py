@@ -23,7 +23,7 @@ from typing import Any, TextIO
 from harness.atomic import atomic_write_text, read_json
 from harness.envs import FAMILIES
 from harness.spec import RunSpec
-from harness.store import PROGRESS, Store
+from harness.store import PROGRESS, Store, budget_column
 
 REFRESH_S = 1.0  # how often the display reads the progress files
 
@@ -57,7 +57,7 @@ class ProgressFile:
 
     def row(self, row: dict[str, Any]) -> None:
         """An evaluation point: its budget count and headline figure, written now."""
-        done = row.get("episode" if self.unit == "episodes" else "env_step")
+        done = row.get(budget_column(self.unit))
         value = row.get(self.figure_name)
         figure = float(value) if isinstance(value, numbers.Real) and math.isfinite(float(value)) else None
         self.update(int(float(done)) if isinstance(done, numbers.Real) else 0, figure, force=True)

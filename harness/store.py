@@ -43,6 +43,11 @@ REBUILT = "rebuilt"  # DIR/rebuilt/: a store of runs trained again because anoth
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
+def budget_column(unit: str) -> str:
+    """The metrics.csv column that counts a budget in `unit` (RunSpec.budget's: episodes or steps)."""
+    return "episode" if unit == "episodes" else "env_step"
+
+
 def file_sha256(path: Path) -> str:
     """A file's SHA-256, read in blocks (a checkpoint a config names may be large)."""
     digest = hashlib.sha256()
