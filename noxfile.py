@@ -39,9 +39,12 @@ def tests(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def slow(session: nox.Session) -> None:
-    """The slow tests the default run leaves out (killed sweeps and workers, Ray, resumes); CI runs them."""
+    """The slow tests the default run leaves out (killed sweeps and workers, Ray, resumes); CI runs them.
+    Two at a time, a file each, as `tests` does; then the ones marked `alone` (they time themselves
+    against an estimate made for idle cores) one at a time, with the machine to themselves."""
     install(session)
-    session.run("pytest", "-m", "slow and not bench", *session.posargs)
+    session.run("pytest", "-m", "slow and not bench and not alone", "-n", "2", "--dist", "loadfile", *session.posargs)
+    session.run("pytest", "-m", "slow and alone and not bench", *session.posargs)
 
 
 @nox.session(python=PYTHON)

@@ -260,11 +260,13 @@ eval_episodes = 5
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_the_estimate_of_a_real_sweep_is_within_a_quarter_of_its_wall_clock(tmp_path):
     """Paces measured by a first sweep (two budgets), then a sweep of other seeds and another budget
     estimated before it runs and timed: the estimate within 25% of the measured wall clock. The paces
     read the runs' CPU time, which predicts idle cores: like every timing, run it on an otherwise idle
-    machine (`nox -s slow` runs the slow tests one at a time; beside another xdist worker it can fail)."""
+    machine (marked `alone`: `nox -s slow` runs it by itself, after the other slow tests; beside another xdist
+    worker it can fail)."""
     path = tmp_path / "check.toml"
     path.write_text(CHECKED.format(short=20, long=80, check=60))
     exp, reg, root = load_experiment(str(path)), registry.load(), tmp_path / "store"
