@@ -43,8 +43,10 @@ def slow(session: nox.Session) -> None:
     Two at a time, a file each, as `tests` does; then the ones marked `alone` (they time themselves
     against an estimate made for idle cores) one at a time, with the machine to themselves."""
     install(session)
-    session.run("pytest", "-m", "slow and not bench and not alone", "-n", "2", "--dist", "loadfile", *session.posargs)
-    session.run("pytest", "-m", "slow and alone and not bench", *session.posargs)
+    # Given arguments (say one test file), either pass may select nothing: pytest's "no tests" (5) is then no failure.
+    codes = [0, 5] if session.posargs else [0]
+    session.run("pytest", "-m", "slow and not bench and not alone", "-n", "2", "--dist", "loadfile", *session.posargs, success_codes=codes)
+    session.run("pytest", "-m", "slow and alone and not bench", *session.posargs, success_codes=codes)
 
 
 @nox.session(python=PYTHON)
