@@ -235,8 +235,8 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
         "RAY_AUTH_MODE": "token",  # a joining node and a driver given an address need it said
         "RAY_AUTH_TOKEN": secrets.token_hex(32),
     }
-    # The timeout is a net for a hang, not a speed check: the script took 8 min (478 s) on 2 cores in a
-    # slow phase of this host, beside another test process.
+    # The timeout is a net for a hang, not a speed check: the script took 8 min (478 s) on 2 cores beside
+    # another test process and two training runs at nice 19.
     done = subprocess.run(
         ["unshare", "-n", "-p", "-f", "--mount-proc", "sh", "-c", script], capture_output=True, text=True, env=env, cwd=tmp, timeout=1200
     )
