@@ -33,7 +33,7 @@ from harness.resources import reserved, workers_of
 from harness.results import stored_runs
 from harness.schedule import Cluster, Job, check_fits, simulate
 from harness.spec import RunSpec, run_id
-from harness.store import CHECKPOINT, METRICS, SPEC, Store, budget_column
+from harness.store import CHECKPOINT, METRICS, SPEC, Store, budget_done
 
 FAR_BEYOND = 10  # a budget this many times the thesis's gets a note
 SPREAD = 1.5  # runs whose env steps per worker differ by this factor fit a start-up apart from the pace
@@ -280,9 +280,8 @@ def resumes_at(folder: Path, spec: RunSpec, resumable: bool) -> int:
         return 0
     try:
         with (folder / METRICS).open(newline="") as f:
-            rows = list(csv.DictReader(f))
-        return int(float(rows[-1][budget_column(spec.budget[0])])) if rows else 0
-    except (OSError, KeyError, ValueError, csv.Error):
+            return budget_done(list(csv.DictReader(f)), spec.budget[0])
+    except (OSError, ValueError, csv.Error):
         return 0
 
 

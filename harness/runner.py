@@ -32,7 +32,7 @@ from harness.provenance import provenance
 from harness.resolve import dependencies, needs, resolve_config
 from harness.resources import reserved, workers_of
 from harness.spec import RunSpec, run_id
-from harness.store import CHECKPOINT, CHECKSUMS, CLOCKS, METRICS, NOT_TABULATED, PROGRESS, REBUILT, Store, budget_column
+from harness.store import CHECKPOINT, CHECKSUMS, CLOCKS, METRICS, NOT_TABULATED, PROGRESS, REBUILT, Store, budget_done
 from harness.telemetry import MetricsLog, NonFinite, Recording, RecordingError, RecordOptions
 
 TORCH_THREADS = 1  # runs are single-threaded; parallelism comes from workers
@@ -104,7 +104,7 @@ def execute(spec: RunSpec, root: str, device: str = "cpu", record: RecordOptions
     metrics = metrics or MetricsLog(folder / METRICS)
     recording = Recording(folder, rid, spec.env, record, frame, algo.rollout_states) if record.record else None
     unit, total = spec.budget
-    at = int(float(metrics.rows[-1].get(budget_column(unit)) or 0)) if metrics.rows else 0
+    at = budget_done(metrics.rows, unit)
     progress = ProgressFile(folder / PROGRESS, unit, int(total or 0), FAMILIES[spec.env].headline[0], at)
     ctx = RunContext(
         spec=spec,

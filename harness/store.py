@@ -48,6 +48,11 @@ def budget_column(unit: str) -> str:
     return "episode" if unit == "episodes" else "env_step"
 
 
+def budget_done(rows: list[dict[str, Any]], unit: str) -> int:
+    """The budget units behind a run's metrics rows: its last row's count in `unit` (0 with no rows)."""
+    return int(float(rows[-1].get(budget_column(unit)) or 0)) if rows else 0
+
+
 def file_sha256(path: Path) -> str:
     """A file's SHA-256, read in blocks (a checkpoint a config names may be large)."""
     digest = hashlib.sha256()
