@@ -119,6 +119,7 @@ def test_an_algorithm_may_run_seeds_of_its_own_in_a_profile(reg):
     exp = parse_experiment(GOOD.replace('episodes = 2\nconfig = {tag = "f"}', 'episodes = 2\nseeds = 1\nconfig = {tag = "f"}'), "t.toml")
     assert [(r.algorithm, r.seed) for r in exp.runs()] == [("counter", 0), ("counter", 1), ("flaky", 0), ("flaky", 0)]
     assert len(exp.runs(seeds=3)) == 9  # --seeds sets every algorithm's
+    assert [r.seed for r in load_experiment("fig12").runs("thesis") if r.algorithm == "ddpg-her"] == [0, 1, 2, 3, 4]
     with pytest.raises(InputError, match="seeds of flaky in profile quick of experiment file t.toml must be positive"):
         parse_experiment(GOOD.replace('episodes = 2\nconfig = {tag = "f"}', 'episodes = 2\nseeds = 0\nconfig = {tag = "f"}'), "t.toml")
 
